@@ -1,0 +1,343 @@
+"""The `mjx-standup` command line: parses arguments and calls the library.
+
+Every user error (bad file, bad option value, unknown fault or label) ends in one
+line on stderr, `mjx-standup: error: ...`, and exit status 2, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+
+class UserError(Exception):
+    """A problem with what the user asked for; printed as one line."""
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return value
+
+
+def _unit(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return value
+
+
+def _deltas(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if not values or any(not 0 < v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"each δ must be in (0, 1): {text!r}")
+    return values
+
+
+# ----------------------------------------------------------------- check
+
+
+def cmd_check(args) -> int:
+    from mjx_standup.verify.explicit import load_dtmc, read_drn
+    from mjx_standup.verify.reach import reach
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if args.model.endswith(".drn"):
+            dtmc = read_drn(args.model, normalize=args.normalize)
+        else:
+            if args.labels is None:
+                raise UserError(
+                    "a .tra model needs its .lab file: check MODEL.tra MODEL.lab"
+                )
+            dtmc = load_dtmc(args.model, args.labels, normalize=args.normalize)
+    for w in caught:
+        print(f"mjx-standup: warning: {w.message}", file=sys.stderr)
+    names = [k for k in dtmc.labels if k not in ("init", "deadlock")]
+    unsafe = [u for u in args.unsafe.split(",") if u]
+    missing = [u for u in unsafe if u not in dtmc.labels]
+    if missing:
+        known = ", ".join(sorted(dtmc.labels))
+        raise UserError(
+            f"unsafe label(s) {', '.join(missing)} not in the model ({known})"
+        )
+    masks = [dtmc.mask(k) for k in names]
+    if unsafe:
+        masks.append(dtmc.mask(unsafe))
+    t0 = time.perf_counter()
+    results = reach(dtmc, np.stack(masks), epsilon=args.precision, method=args.method)
+    seconds = time.perf_counter() - t0
+    reach_out = {k: r.at(dtmc.init) for k, r in zip(names, results)}
+    out = {
+        "init": dtmc.init,
+        "reach": reach_out,
+        "total": results[-1].at(dtmc.init) if unsafe else None,
+        "unsafe": unsafe,
+        "bound": max(r.bound for r in results),
+        "certified": all(r.certified for r in results),
+        "iterations": int(sum(r.iterations for r in results)),
+        "methods": sorted({r.method for r in results}),
+        "seconds": seconds,
+        "states": dtmc.n_states,
+        "transitions": dtmc.n_transitions,
+    }
+    status = 0
+    if args.cross_check:
+        from mjx_standup.verify.storm import StormUnavailable, storm_reach
+
+        try:
+            storm = {}
+            for k, m, r in zip(names + ["total"], masks, results):
+                v = float(storm_reach(dtmc, m)[dtmc.init])
+                storm[k] = {
+                    "value": v,
+                    "agrees": abs(v - r.at(dtmc.init))
+                    <= r.bound + 2e-6 * max(v, 1e-300) + 1e-12,
+                }
+        except StormUnavailable as e:
+            raise UserError(str(e)) from None
+        out["storm"] = storm
+        if not all(s["agrees"] for s in storm.values()):
+            status = 1
+    if args.json:
+        print(json.dumps(out))
+        return status
+    print(
+        f"{args.model}: {dtmc.n_states} states, {dtmc.n_transitions} transitions, "
+        f"init {dtmc.init}"
+    )
+    for k, v in reach_out.items():
+        line = f"  P(F {k:<10}) = {v:.9g}"
+        if args.cross_check:
+            line += f"   storm {out['storm'][k]['value']:.9g}"
+        print(line)
+    if unsafe:
+        line = f"  P(F {'|'.join(unsafe)}) = {out['total']:.9g}  (total)"
+        if args.cross_check:
+            line += f"   storm {out['storm']['total']['value']:.9g}"
+        print(line)
+    cert = "certified" if out["certified"] else "NOT certified"
+    print(
+        f"  error ≤ {out['bound']:.2g} ({cert}; {', '.join(out['methods'])}), "
+        f"{seconds:.3f} s"
+    )
+    if status:
+        print("mjx-standup: Storm disagrees beyond the bounds", file=sys.stderr)
+    return status
+
+
+# ---------------------------------------------------------------- repair
+
+
+def _read_policy(path: str, mdp) -> np.ndarray:
+    """Per-choice weights from a CSV `state,choice,probability` file."""
+    key = {
+        (int(s), int(c)): i
+        for i, (s, c) in enumerate(zip(mdp.choice_state, mdp.choice_local))
+    }
+    w = np.zeros(mdp.choice_state.size)
+    try:
+        with open(path, newline="") as f:
+            for lineno, rec in enumerate(csv.reader(f), 1):
+                if not rec or rec[0].strip().startswith("#") or rec[0] == "state":
+                    continue
+                try:
+                    s, c, p = int(rec[0]), int(rec[1]), float(rec[2])
+                except (ValueError, IndexError):
+                    raise UserError(
+                        f"{path}:{lineno}: expected 'state,choice,probability'"
+                    ) from None
+                if (s, c) not in key:
+                    raise UserError(f"{path}:{lineno}: state {s} has no choice {c}")
+                if not 0 <= p <= 1:
+                    raise UserError(f"{path}:{lineno}: probability {p} not in [0, 1]")
+                w[key[(s, c)]] = p
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file") from None
+    sums = np.bincount(mdp.choice_state, weights=w, minlength=mdp.n_states)
+    bad = np.flatnonzero(np.abs(sums - 1) > 1e-6)
+    if bad.size:
+        raise UserError(
+            f"{path}: the policy of state {bad[0]} sums to {sums[bad[0]]:.6g}"
+        )
+    return w
+
+
+def cmd_repair(args) -> int:
+    from mjx_standup.verify.dtmc import ChoiceModel
+    from mjx_standup.verify.explicit import read_lab, read_mdp_tra
+    from mjx_standup.verify.repair import optimal_bound, repair
+
+    mdp = read_mdp_tra(args.model, normalize=args.normalize)
+    labels = read_lab(args.labels, mdp.n_states)
+    init = labels.get("init")
+    if init is None or init.size != 1:
+        raise UserError(f"{args.labels}: need exactly one 'init' state")
+    unsafe = [u for u in args.unsafe.split(",") if u]
+    missing = [u for u in unsafe if u not in labels]
+    if missing:
+        raise UserError(f"unsafe label(s) {', '.join(missing)} not in {args.labels}")
+    model = ChoiceModel(
+        n_states=mdp.n_states,
+        choice_state=mdp.choice_state,
+        choice_action=mdp.choice_local,
+        entry_choice=mdp.entry_choice,
+        entry_next=mdp.entry_next,
+        entry_prob=mdp.entry_prob,
+        labels=labels,
+        init=int(init[0]),
+    )
+    if args.policy:
+        w = _read_policy(args.policy, mdp)
+    else:  # uniform over each state's choices
+        per = np.bincount(mdp.choice_state, minlength=mdp.n_states)
+        w = 1.0 / per[mdp.choice_state]
+    res = repair(
+        model,
+        w,
+        bound=args.bound,
+        deltas=args.deltas,
+        mode=args.mode,
+        improve_eps=args.epsilon,
+        unsafe=unsafe,
+    )
+    out = {
+        "before": res.before,
+        "after": res.after,
+        "bound": args.bound,
+        "bound_reached": res.bound_reached,
+        "reason": res.reason,
+        "sweeps": res.sweeps,
+        "trace": res.trace.tolist(),
+        "seconds": res.seconds,
+    }
+    if args.optimal and "goal" in labels:
+        opt = optimal_bound(model, unsafe=unsafe)
+        out["optimal_failure"] = opt.failure
+    if args.out:
+        tmp = f"{args.out}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            f.write("state,choice,probability\n")
+            for s, c, p in zip(mdp.choice_state, mdp.choice_local, res.weights):
+                f.write(f"{s},{c},{p!r}\n")
+        os.replace(tmp, args.out)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(
+        f"P(F {'|'.join(unsafe)}) from init: {res.before:.6g} -> {res.after:.6g} "
+        f"after {res.sweeps} sweeps ({res.reason}; λ = {args.bound:g} "
+        f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
+    )
+    if "optimal_failure" in out:
+        print(
+            "best any policy can do on this model: "
+            f"P(fail) = {out['optimal_failure']:.6g}"
+        )
+    if args.out:
+        print(f"repaired policy written to {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------ main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mjx-standup",
+        description="Learn, verify and repair a humanoid stand-up (MuJoCo MJX).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    c = sub.add_parser("check", help="P(F label) of a DTMC in Storm's explicit format")
+    c.add_argument("model", help="MODEL.tra (with MODEL.lab) or MODEL.drn")
+    c.add_argument("labels", nargs="?", help="MODEL.lab")
+    c.add_argument(
+        "--unsafe",
+        default="fallen,collided,far",
+        help="labels whose union is 'total' (default: %(default)s; '' for none)",
+    )
+    c.add_argument(
+        "--precision",
+        type=_probability,
+        default=1e-6,
+        help="certified absolute error bound (default: %(default)s)",
+    )
+    c.add_argument(
+        "--method", default="auto", choices=["auto", "krylov", "direct", "interval"]
+    )
+    c.add_argument(
+        "--normalize",
+        action="store_true",
+        help="rescale rows that do not sum to 1 (with a warning)",
+    )
+    c.add_argument("--cross-check", choices=["storm"], help="compare with Storm")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=cmd_check)
+
+    r = sub.add_parser("repair", help="greedy repair of a policy on an MDP .tra/.lab")
+    r.add_argument("model", help="MODEL.tra with the 'mdp' header")
+    r.add_argument("labels", help="MODEL.lab")
+    r.add_argument("--policy", help="CSV state,choice,probability (default: uniform)")
+    r.add_argument("--unsafe", default="fallen,collided,far")
+    r.add_argument("--bound", type=_unit, default=1e-3, help="λ (default: %(default)s)")
+    r.add_argument(
+        "--deltas",
+        type=_deltas,
+        default=(0.2, 0.1, 0.05, 0.01),
+        help="δ schedule (default: 0.2,0.1,0.05,0.01)",
+    )
+    r.add_argument(
+        "--epsilon",
+        type=_probability,
+        default=1e-6,
+        help="ε, the least improvement (default: %(default)s)",
+    )
+    r.add_argument("--mode", choices=["delta", "total"], default="delta")
+    r.add_argument(
+        "--optimal",
+        action="store_true",
+        help="also print the best failure probability any policy reaches",
+    )
+    r.add_argument("--normalize", action="store_true")
+    r.add_argument("--out", help="write the repaired policy as CSV")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_repair)
+
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from mjx_standup.verify.explicit import ModelFileError
+
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, ModelFileError) as e:
+        print(f"mjx-standup: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mjx-standup: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

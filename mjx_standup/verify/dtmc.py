@@ -1,0 +1,308 @@
+"""DTMCs and the learned choice model they are built from.
+
+`Dtmc` is any sparse discrete-time Markov chain (CSR, host NumPy), with labels and
+one initial state. `ChoiceModel` is the learned model of the paper's §III-C in
+"choice" form: one choice per (state, action) that the policy σ may take, each with
+its successor distribution P(s' | s, a) estimated from the observation counts M. A
+policy σ is a weight per choice, so the DTMC P(s, s') = Σ_a σ(s, a) · P(s' | s, a)
+has a fixed sparsity pattern and its values are a cheap function of σ: that is what
+lets repair run as one jitted loop. No dense S×S or S×A×S array is ever formed.
+
+Rules (REFERENCE.md, "DTMC generation"):
+- σ from Q: softmax with temperature τ over the tried actions of a state (Q differs
+  from its initial value), the null action excluded; τ = 0 is argmax. A state with no
+  tried action, and every terminal state, takes the reset action.
+- P(s' | s, a) = T(s, a, s') / (n + u) with u = floor(100 · exp(−n·k/50))
+  pseudo-counts sent to `far` (n = Σ T(s, a, ·), k = distinct successors); an
+  (s, a) never observed goes to `far` with probability 1.
+- `goal` loops to itself; `fallen`, `collided`, `far` and the reset action go back to
+  the initial state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+N_ACTIONS = 730  # 729 coupled increment actions + reset
+NULL_ACTION = 364
+RESET_ACTION = 729
+UNSAFE_LABELS = ("fallen", "collided", "far")
+
+
+@dataclass(frozen=True)
+class Dtmc:
+    """A sparse DTMC: CSR rows are source states, columns are successors."""
+
+    indptr: np.ndarray  # [S+1] int64
+    indices: np.ndarray  # [E] int32
+    probs: np.ndarray  # [E] float64
+    labels: dict[str, np.ndarray] = field(default_factory=dict)  # name -> ids
+    init: int = 0
+
+    @property
+    def n_states(self) -> int:
+        return int(self.indptr.size - 1)
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.indices.size)
+
+    @classmethod
+    def from_coo(cls, n, src, dst, prob, *, labels=None, init=0) -> Dtmc:
+        """Build from (src, dst, prob) triples; duplicates are summed."""
+        m = sp.coo_matrix(
+            (np.asarray(prob, np.float64), (np.asarray(src), np.asarray(dst))),
+            shape=(n, n),
+        ).tocsr()
+        m.sum_duplicates()
+        m.sort_indices()
+        return cls(
+            indptr=m.indptr.astype(np.int64),
+            indices=m.indices.astype(np.int32),
+            probs=m.data.astype(np.float64),
+            labels={k: np.asarray(v, np.int64) for k, v in (labels or {}).items()},
+            init=int(init),
+        )
+
+    def matrix(self) -> sp.csr_matrix:
+        n = self.n_states
+        return sp.csr_matrix((self.probs, self.indices, self.indptr), shape=(n, n))
+
+    def mask(self, names) -> np.ndarray:
+        """Boolean [S] mask of the states carrying any of the labels `names`."""
+        if isinstance(names, str):
+            names = [names]
+        out = np.zeros(self.n_states, bool)
+        for name in names:
+            if name not in self.labels:
+                known = ", ".join(sorted(self.labels)) or "none"
+                raise KeyError(f"no label {name!r} (labels: {known})")
+            out[self.labels[name]] = True
+        return out
+
+    def all_labels(self) -> dict[str, np.ndarray]:
+        """Labels with `init` first (as Storm writes them)."""
+        out = {"init": np.array([self.init], np.int64)}
+        out.update({k: v for k, v in self.labels.items() if k != "init"})
+        return out
+
+    def row_sums(self) -> np.ndarray:
+        return np.add.reduceat(self.probs, self.indptr[:-1]) * (
+            np.diff(self.indptr) > 0
+        )
+
+
+@dataclass(frozen=True)
+class SpecialStates:
+    """Ids of the initial state and the four special states of the pipe."""
+
+    init: int
+    fallen: int
+    collided: int
+    far: int
+    goal: int
+
+    def labels(self) -> dict[str, np.ndarray]:
+        return {
+            name: np.array([getattr(self, name)], np.int64)
+            for name in ("init", "fallen", "collided", "far", "goal")
+        }
+
+
+@dataclass(frozen=True)
+class ChoiceModel:
+    """A learned model in choice form (see the module docstring)."""
+
+    n_states: int
+    choice_state: np.ndarray  # [C] int32, sorted
+    choice_action: np.ndarray  # [C] int32, action id in 0..729 (or a local index)
+    entry_choice: np.ndarray  # [E] int32, sorted
+    entry_next: np.ndarray  # [E] int32
+    entry_prob: np.ndarray  # [E] float64, P(s' | s, a); rows sum to 1 per choice
+    labels: dict[str, np.ndarray]
+    init: int
+
+    @property
+    def n_choices(self) -> int:
+        return int(self.choice_state.size)
+
+    def mask(self, names) -> np.ndarray:
+        return Dtmc(
+            np.zeros(self.n_states + 1, np.int64),
+            np.zeros(0, np.int32),
+            np.zeros(0),
+            self.labels,
+            self.init,
+        ).mask(names)
+
+    def dtmc(self, weights: np.ndarray) -> Dtmc:
+        """The DTMC of the policy with the given per-choice weights [C]."""
+        w = np.asarray(weights, np.float64)
+        src = self.choice_state[self.entry_choice]
+        val = w[self.entry_choice] * self.entry_prob
+        keep = val > 0
+        return Dtmc.from_coo(
+            self.n_states,
+            src[keep],
+            self.entry_next[keep],
+            val[keep],
+            labels=self.labels,
+            init=self.init,
+        )
+
+    def dense_policy(self, weights: np.ndarray, n_actions: int = N_ACTIONS):
+        """σ as a dense [S, n_actions] array (only for small models and tests)."""
+        out = np.zeros((self.n_states, n_actions))
+        out[self.choice_state, self.choice_action] = weights
+        return out
+
+
+def policy_from_q(
+    q: np.ndarray, tau: float = 10.0, q_init: float = 10.0, *, terminal=()
+) -> np.ndarray:
+    """σ [S, 730] from a Q-table by the reference's softmax rule (τ = 0: argmax)."""
+    q = np.asarray(q, np.float64)
+    tried = q != q_init
+    tried[:, NULL_ACTION] = False
+    has = tried.any(axis=1)
+    has[np.asarray(terminal, np.int64)] = False
+    policy = np.zeros_like(q)
+    if tau == 0:
+        best = np.argmax(np.where(tried, q, -np.inf), axis=1)
+        policy[np.arange(q.shape[0]), best] = 1.0
+    else:
+        z = np.where(tried, q / tau, -np.inf)
+        top = np.where(has, z.max(axis=1), 0.0)
+        z = z - top[:, None]
+        e = np.where(tried, np.exp(z), 0.0)
+        policy = e / np.maximum(e.sum(axis=1, keepdims=True), 1e-300)
+    policy[~has] = 0.0
+    policy[~has, RESET_ACTION] = 1.0
+    return policy
+
+
+def transition_estimates(s, a, s_next, n, far: int):
+    """P(s' | s, a) from counts with the reference's unknown-mass pseudo-counts.
+
+    Returns (pair_s, pair_a, entry_pair, entry_next, entry_prob): one pair per
+    observed (s, a), its entries including the pseudo-count mass on `far`.
+    """
+    s, a = np.asarray(s, np.int64), np.asarray(a, np.int64)
+    s_next, n = np.asarray(s_next, np.int64), np.asarray(n, np.float64)
+    keep = n > 0
+    s, a, s_next, n = s[keep], a[keep], s_next[keep], n[keep]
+    key = (s * N_ACTIONS + a) * (s_next.max(initial=0) + 1) + s_next
+    order = np.argsort(key, kind="stable")
+    s, a, s_next, n, key = s[order], a[order], s_next[order], n[order], key[order]
+    # Sum duplicate (s, a, s') rows, then group by (s, a).
+    uniq, start = np.unique(key, return_index=True)
+    n = np.add.reduceat(n, start) if n.size else n
+    s, a, s_next = s[start], a[start], s_next[start]
+    pair_key = s * N_ACTIONS + a
+    pair_uniq, pair_start, entry_pair = np.unique(
+        pair_key, return_index=True, return_inverse=True
+    )
+    total = np.bincount(entry_pair, weights=n)
+    distinct = np.bincount(entry_pair)
+    unknown = np.floor(100.0 * np.exp(-total * distinct / 50.0))
+    denom = total + unknown
+    prob = n / denom[entry_pair]
+    pair_s, pair_a = s[pair_start], a[pair_start]
+    # The far pseudo-count entry (merged into an observed far successor if any).
+    pairs = np.arange(pair_uniq.size)
+    e_pair = np.concatenate([entry_pair, pairs])
+    e_next = np.concatenate([s_next, np.full(pairs.size, far)])
+    e_prob = np.concatenate([prob, unknown / denom])
+    m = sp.coo_matrix(
+        (e_prob, (e_pair, e_next)), shape=(pairs.size, int(max(e_next.max(), far)) + 1)
+    ).tocsr()
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    entry_pair = np.repeat(np.arange(pairs.size), np.diff(m.indptr))
+    return pair_s, pair_a, entry_pair, m.indices.astype(np.int64), m.data
+
+
+def build_choice_model(
+    policy: np.ndarray,
+    counts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    special: SpecialStates,
+    *,
+    extra_actions: bool = False,
+) -> tuple[ChoiceModel, np.ndarray]:
+    """The learned model and σ's weights on it, from policy σ [S, 730] and counts.
+
+    `counts` is the learn/ format (s, a, s_next, n). Choices are the support of σ
+    (plus, with `extra_actions`, every observed (s, a): the action set that the
+    optimal-bound computation may use). Returns (model, weights [C]).
+    """
+    policy = np.asarray(policy, np.float64)
+    n_states = policy.shape[0]
+    terminal = {special.goal, special.fallen, special.collided, special.far}
+    pair_s, pair_a, entry_pair, entry_next, entry_prob = transition_estimates(
+        *counts, far=special.far
+    )
+    # Terminal states' observations are ignored: their rows are fixed.
+    sup_s, sup_a = np.nonzero(policy > 0)
+    keys = [sup_s.astype(np.int64) * N_ACTIONS + sup_a]
+    if extra_actions:
+        keys.append(pair_s * N_ACTIONS + pair_a)
+    key = np.unique(np.concatenate(keys))
+    cs, ca = key // N_ACTIONS, key % N_ACTIONS
+    keep = ~np.isin(cs, list(terminal))
+    cs, ca, key = cs[keep], ca[keep], key[keep]
+    pair_key = pair_s * N_ACTIONS + pair_a
+    pos = np.searchsorted(pair_key, key)
+    pos_c = np.minimum(pos, max(pair_key.size - 1, 0))
+    observed = (pair_key.size > 0) & (pair_key[pos_c] == key) & (ca != RESET_ACTION)
+    # Entries: observed choices copy their estimate, others go to far (or init).
+    e_choice, e_next, e_prob = [], [], []
+    if pair_key.size:
+        pair_to_choice = np.full(pair_key.size, -1)
+        pair_to_choice[pos_c[observed]] = np.flatnonzero(observed)
+        sel = pair_to_choice[entry_pair] >= 0
+        e_choice.append(pair_to_choice[entry_pair][sel])
+        e_next.append(entry_next[sel])
+        e_prob.append(entry_prob[sel])
+    unobs = np.flatnonzero(~observed)
+    e_choice.append(unobs)
+    e_next.append(np.where(ca[unobs] == RESET_ACTION, special.init, special.far))
+    e_prob.append(np.ones(unobs.size))
+    # Terminal rows: one fixed choice each (action id = reset).
+    term = np.array(sorted(terminal), np.int64)
+    t_choice = np.arange(term.size) + cs.size
+    cs = np.concatenate([cs, term])
+    ca = np.concatenate([ca, np.full(term.size, RESET_ACTION)])
+    e_choice.append(t_choice)
+    e_next.append(np.where(term == special.goal, special.goal, special.init))
+    e_prob.append(np.ones(term.size))
+    e_choice = np.concatenate(e_choice)
+    e_next = np.concatenate(e_next)
+    e_prob = np.concatenate(e_prob)
+    # Sort choices by state, entries by choice.
+    corder = np.lexsort((ca, cs))
+    rank = np.empty_like(corder)
+    rank[corder] = np.arange(corder.size)
+    e_choice = rank[e_choice]
+    eorder = np.lexsort((e_next, e_choice))
+    cs, ca = cs[corder], ca[corder]
+    weights = np.where(np.isin(cs, term), 1.0, policy[cs, ca])
+    model = ChoiceModel(
+        n_states=n_states,
+        choice_state=cs.astype(np.int32),
+        choice_action=ca.astype(np.int32),
+        entry_choice=e_choice[eorder].astype(np.int32),
+        entry_next=e_next[eorder].astype(np.int32),
+        entry_prob=e_prob[eorder].astype(np.float64),
+        labels=special.labels(),
+        init=special.init,
+    )
+    return model, weights
+
+
+def build_dtmc(policy, counts, special: SpecialStates) -> Dtmc:
+    """The paper's DTMC from σ and M (convenience over `build_choice_model`)."""
+    model, weights = build_choice_model(policy, counts, special)
+    return model.dtmc(weights)

@@ -1,0 +1,432 @@
+"""Storm/PRISM explicit files: `.tra` (dtmc or mdp), `.lab`, and DRN.
+
+Owns parsing with strict validation (one `ModelFileError` naming file, line and
+problem) and writing in the formats Storm reads. Storm itself accepts rows that do
+not sum to one and can then answer wrongly; here such rows are refused unless the
+caller asks to normalise them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mjx_standup.verify.dtmc import Dtmc
+
+ROW_TOLERANCE = 1e-6  # |Σ_s' P(s, s') − 1| allowed before a row is refused
+_LABEL_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class ModelFileError(ValueError):
+    """A model file is malformed; the message names the file and line."""
+
+    def __init__(self, path: str | os.PathLike, line: int | None, problem: str):
+        where = f"{path}:{line}" if line is not None else f"{path}"
+        super().__init__(f"{where}: {problem}")
+        self.path, self.line, self.problem = str(path), line, problem
+
+
+@dataclass(frozen=True)
+class ExplicitMdp:
+    """An MDP in Storm's explicit form, rows grouped by state then choice."""
+
+    n_states: int
+    choice_state: np.ndarray  # [C] int32, non-decreasing
+    choice_local: np.ndarray  # [C] int32, the choice index within its state
+    entry_choice: np.ndarray  # [E] int32
+    entry_next: np.ndarray  # [E] int32
+    entry_prob: np.ndarray  # [E] float64
+    labels: dict[str, np.ndarray]  # name -> sorted int64 state ids
+
+
+def _read_lines(path: str | os.PathLike) -> list[str]:
+    try:
+        return Path(path).read_text().splitlines()
+    except FileNotFoundError:
+        raise ModelFileError(path, None, "no such file") from None
+    except UnicodeDecodeError:
+        raise ModelFileError(path, None, "not a text file") from None
+    except OSError as e:
+        raise ModelFileError(path, None, e.strerror or str(e)) from None
+
+
+def _number(path, lineno, text, kind):
+    try:
+        if kind is int:
+            if not re.fullmatch(r"\d+", text):
+                raise ValueError
+            return int(text)
+        value = float(text)
+    except ValueError:
+        what = "state id" if kind is int else "probability"
+        raise ModelFileError(path, lineno, f"bad {what} {text!r}") from None
+    if not math.isfinite(value) or value < 0 or value > 1:
+        raise ModelFileError(path, lineno, f"probability {text} is not in [0, 1]")
+    return value
+
+
+def _check_rows(path, rows, probs, row_lines, n_rows, normalize):
+    """Refuse (or normalise) rows whose probabilities do not sum to one."""
+    sums = np.bincount(rows, weights=probs, minlength=n_rows)
+    bad = np.flatnonzero(np.abs(sums - 1.0) > ROW_TOLERANCE)
+    if bad.size == 0:
+        return probs
+    if not normalize:
+        r = int(bad[0])
+        line = row_lines.get(r)
+        raise ModelFileError(
+            path,
+            line,
+            f"row {r} sums to {sums[r]:.9g}, not 1 (tolerance {ROW_TOLERANCE:g}; "
+            f"{bad.size} such rows; --normalize rescales them)",
+        )
+    zero = bad[sums[bad] == 0]
+    if zero.size:
+        r = int(zero[0])
+        raise ModelFileError(path, row_lines.get(r), f"row {r} has no probability")
+    warnings.warn(
+        f"{path}: normalised {bad.size} rows that did not sum to 1", stacklevel=3
+    )
+    return probs / sums[rows]
+
+
+def read_tra(
+    path: str | os.PathLike, *, normalize: bool = False
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Read a DTMC `.tra`: returns (n_states, src, dst, prob) sorted by (src, dst).
+
+    Accepts the optional `STATES n` / `TRANSITIONS m` header lines. Refuses any other
+    model type, duplicate transitions, deadlocks (states with no outgoing row below
+    the largest id) and rows that do not sum to one.
+    """
+    lines = _read_lines(path)
+    body = [(i + 1, ln.strip()) for i, ln in enumerate(lines) if ln.strip()]
+    if not body:
+        raise ModelFileError(path, None, "empty file")
+    lineno, head = body[0]
+    if head.lower() != "dtmc":
+        if head.lower() in ("mdp", "ctmc", "ma", "ctmdp"):
+            raise ModelFileError(
+                path, lineno, f"model type {head!r} is not a DTMC (expected 'dtmc')"
+            )
+        raise ModelFileError(path, lineno, f"expected the header 'dtmc', got {head!r}")
+    body = body[1:]
+    declared_states = declared_trans = None
+    while body and body[0][1].split()[0].upper() in ("STATES", "TRANSITIONS"):
+        lineno, text = body.pop(0)
+        parts = text.split()
+        if len(parts) != 2:
+            raise ModelFileError(path, lineno, f"malformed header line {text!r}")
+        value = _number(path, lineno, parts[1], int)
+        if parts[0].upper() == "STATES":
+            declared_states = value
+        else:
+            declared_trans = value
+    src, dst, prob, where = [], [], [], []
+    for lineno, text in body:
+        parts = text.split()
+        if len(parts) != 3:
+            raise ModelFileError(
+                path, lineno, f"expected 'source target probability', got {text!r}"
+            )
+        src.append(_number(path, lineno, parts[0], int))
+        dst.append(_number(path, lineno, parts[1], int))
+        prob.append(_number(path, lineno, parts[2], float))
+        where.append(lineno)
+    if not src:
+        raise ModelFileError(path, None, "no transitions")
+    src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
+    prob_a, where_a = np.asarray(prob, np.float64), np.asarray(where)
+    n = int(max(src_a.max(), dst_a.max())) + 1
+    if declared_states is not None:
+        if n > declared_states:
+            i = int(np.argmax(np.maximum(src_a, dst_a) >= declared_states))
+            raise ModelFileError(
+                path, int(where_a[i]), f"state id beyond the declared {declared_states}"
+            )
+        n = declared_states
+    if declared_trans is not None and declared_trans != len(src):
+        raise ModelFileError(
+            path, None, f"declares {declared_trans} transitions but has {len(src)}"
+        )
+    order = np.lexsort((dst_a, src_a))
+    src_a, dst_a, prob_a, where_a = (
+        src_a[order],
+        dst_a[order],
+        prob_a[order],
+        where_a[order],
+    )
+    dup = np.flatnonzero((src_a[1:] == src_a[:-1]) & (dst_a[1:] == dst_a[:-1]))
+    if dup.size:
+        i = int(dup[0]) + 1
+        raise ModelFileError(
+            path,
+            int(where_a[i]),
+            f"transition {src_a[i]} -> {dst_a[i]} given twice "
+            f"(first on line {where_a[i - 1]})",
+        )
+    has_row = np.zeros(n, bool)
+    has_row[src_a] = True
+    if not has_row.all():
+        missing = np.flatnonzero(~has_row)
+        raise ModelFileError(
+            path,
+            None,
+            f"deadlock: state {missing[0]} has no outgoing transition "
+            f"({missing.size} such states)",
+        )
+    first_line = {int(s): int(w) for s, w in zip(src_a[::-1], where_a[::-1])}
+    prob_a = _check_rows(path, src_a, prob_a, first_line, n, normalize)
+    return n, src_a, dst_a, prob_a
+
+
+def read_lab(path: str | os.PathLike, n_states: int) -> dict[str, np.ndarray]:
+    """Read a `.lab` file: `#DECLARATION` names `#END`, then `state label...`."""
+    lines = _read_lines(path)
+    body = [(i + 1, ln.strip()) for i, ln in enumerate(lines) if ln.strip()]
+    if not body or body[0][1] != "#DECLARATION":
+        raise ModelFileError(
+            path, body[0][0] if body else None, "expected '#DECLARATION' first"
+        )
+    try:
+        end = next(k for k, (_, t) in enumerate(body) if t == "#END")
+    except StopIteration:
+        raise ModelFileError(
+            path, None, "missing '#END' after the declaration"
+        ) from None
+    declared: list[str] = []
+    for lineno, text in body[1:end]:
+        for name in text.split():
+            if not _LABEL_RE.match(name):
+                raise ModelFileError(path, lineno, f"bad label name {name!r}")
+            if name in declared:
+                raise ModelFileError(path, lineno, f"label {name!r} declared twice")
+            declared.append(name)
+    members: dict[str, set[int]] = {name: set() for name in declared}
+    for lineno, text in body[end + 1 :]:
+        parts = text.split()
+        state = _number(path, lineno, parts[0], int)
+        if state >= n_states:
+            raise ModelFileError(
+                path, lineno, f"label on state {state}, but the model has {n_states}"
+            )
+        for name in parts[1:]:
+            if name not in members:
+                raise ModelFileError(path, lineno, f"label {name!r} is not declared")
+            members[name].add(state)
+    return {k: np.array(sorted(v), np.int64) for k, v in members.items()}
+
+
+def load_dtmc(
+    tra: str | os.PathLike,
+    lab: str | os.PathLike,
+    *,
+    normalize: bool = False,
+) -> Dtmc:
+    """Load a `.tra`/`.lab` pair into a `Dtmc`; the initial state is the one
+    labelled `init` (exactly one is required)."""
+    n, src, dst, prob = read_tra(tra, normalize=normalize)
+    labels = read_lab(lab, n)
+    init = labels.get("init")
+    if init is None or init.size != 1:
+        count = 0 if init is None else init.size
+        raise ModelFileError(lab, None, f"need exactly one 'init' state, found {count}")
+    return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=int(init[0]))
+
+
+def _atomic_write(path: str | os.PathLike, text: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _fmt(p: float) -> str:
+    return repr(float(p))
+
+
+def write_tra(path: str | os.PathLike, dtmc: Dtmc) -> None:
+    """Write the transition matrix in Storm's explicit DTMC format."""
+    src = np.repeat(np.arange(dtmc.n_states), np.diff(dtmc.indptr))
+    rows = [
+        f"{s} {d} {_fmt(p)}"
+        for s, d, p in zip(src.tolist(), dtmc.indices.tolist(), dtmc.probs.tolist())
+    ]
+    _atomic_write(path, "dtmc\n" + "\n".join(rows) + "\n")
+
+
+def write_lab(path: str | os.PathLike, dtmc: Dtmc) -> None:
+    """Write the labelling, with `init` first; states without labels are omitted."""
+    labels = dtmc.all_labels()
+    per_state: dict[int, list[str]] = {}
+    for name, states in labels.items():
+        for s in states.tolist():
+            per_state.setdefault(s, []).append(name)
+    lines = ["#DECLARATION", " ".join(labels), "#END"]
+    lines += [f"{s} {' '.join(names)}" for s, names in sorted(per_state.items())]
+    _atomic_write(path, "\n".join(lines) + "\n")
+
+
+def write_drn(path: str | os.PathLike, dtmc: Dtmc) -> None:
+    """Write Storm's DRN format (what `stormpy.build_model_from_drn` reads)."""
+    labels = dtmc.all_labels()
+    per_state: dict[int, list[str]] = {}
+    for name, states in labels.items():
+        for s in states.tolist():
+            per_state.setdefault(s, []).append(name)
+    out = [
+        "// Exported by mjx-standup",
+        "@type: DTMC",
+        "@value_type: double",
+        "@parameters",
+        "",
+        "@reward_models",
+        "",
+        "@nr_states",
+        str(dtmc.n_states),
+        "@nr_choices",
+        str(dtmc.n_states),
+        "@model",
+    ]
+    for s in range(dtmc.n_states):
+        names = per_state.get(s, [])
+        out.append(f"state {s}" + (" " + " ".join(names) if names else ""))
+        out.append("\taction 0")
+        lo, hi = dtmc.indptr[s], dtmc.indptr[s + 1]
+        for d, p in zip(dtmc.indices[lo:hi].tolist(), dtmc.probs[lo:hi].tolist()):
+            out.append(f"\t\t{d} : {_fmt(p)}")
+    _atomic_write(path, "\n".join(out) + "\n")
+
+
+def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
+    """Read a DTMC in DRN format (double values; parametric models are refused)."""
+    lines = _read_lines(path)
+    n_states = None
+    model_at = None
+    for i, raw in enumerate(lines):
+        text = raw.strip()
+        if text.startswith("@type:"):
+            kind = text.split(":", 1)[1].strip()
+            if kind != "DTMC":
+                raise ModelFileError(path, i + 1, f"model type {kind!r} is not a DTMC")
+        elif text == "@parameters":
+            nxt = lines[i + 1].strip() if i + 1 < len(lines) else ""
+            if nxt and not nxt.startswith("@"):
+                raise ModelFileError(path, i + 2, "parametric models are not supported")
+        elif text == "@nr_states":
+            n_states = _number(path, i + 2, lines[i + 1].strip(), int)
+        elif text == "@model":
+            model_at = i + 1
+            break
+    if n_states is None or model_at is None:
+        raise ModelFileError(path, None, "missing '@nr_states' or '@model'")
+    src, dst, prob, where = [], [], [], []
+    labels: dict[str, set[int]] = {}
+    state = -1
+    for i in range(model_at, len(lines)):
+        text = lines[i].strip()
+        if not text or text.startswith("//"):
+            continue
+        parts = text.split()
+        if parts[0] == "state":
+            state = _number(path, i + 1, parts[1], int)
+            if state >= n_states:
+                raise ModelFileError(path, i + 1, f"state {state} beyond @nr_states")
+            for name in parts[2:]:
+                if name.startswith("["):  # state rewards
+                    continue
+                labels.setdefault(name, set()).add(state)
+        elif parts[0] == "action":
+            if state < 0:
+                raise ModelFileError(path, i + 1, "action before any state")
+        elif len(parts) == 3 and parts[1] == ":":
+            if state < 0:
+                raise ModelFileError(path, i + 1, "transition before any state")
+            src.append(state)
+            dst.append(_number(path, i + 1, parts[0], int))
+            prob.append(_number(path, i + 1, parts[2], float))
+            where.append(i + 1)
+        else:
+            raise ModelFileError(path, i + 1, f"cannot read {text!r}")
+    src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
+    prob_a = np.asarray(prob, np.float64)
+    first_line = {int(s): int(w) for s, w in zip(src[::-1], where[::-1])}
+    prob_a = _check_rows(path, src_a, prob_a, first_line, n_states, normalize)
+    init = labels.get("init", set())
+    if len(init) != 1:
+        raise ModelFileError(
+            path, None, f"need exactly one 'init' state, found {len(init)}"
+        )
+    lab = {k: np.array(sorted(v), np.int64) for k, v in labels.items()}
+    return Dtmc.from_coo(n_states, src_a, dst_a, prob_a, labels=lab, init=min(init))
+
+
+def read_mdp_tra(path: str | os.PathLike, *, normalize: bool = False) -> ExplicitMdp:
+    """Read an MDP `.tra` (`mdp` header; lines `state choice target probability`)."""
+    lines = _read_lines(path)
+    body = [(i + 1, ln.strip()) for i, ln in enumerate(lines) if ln.strip()]
+    if not body or body[0][1].lower() != "mdp":
+        got = body[0][1] if body else ""
+        raise ModelFileError(
+            path,
+            body[0][0] if body else None,
+            f"expected the header 'mdp', got {got!r}",
+        )
+    rows = []
+    for lineno, text in body[1:]:
+        parts = text.split()
+        if len(parts) != 4:
+            raise ModelFileError(
+                path,
+                lineno,
+                f"expected 'state choice target probability', got {text!r}",
+            )
+        rows.append(
+            (
+                _number(path, lineno, parts[0], int),
+                _number(path, lineno, parts[1], int),
+                _number(path, lineno, parts[2], int),
+                _number(path, lineno, parts[3], float),
+                lineno,
+            )
+        )
+    if not rows:
+        raise ModelFileError(path, None, "no transitions")
+    arr = np.array([r[:3] for r in rows], np.int64)
+    prob = np.array([r[3] for r in rows], np.float64)
+    where = np.array([r[4] for r in rows])
+    order = np.lexsort((arr[:, 2], arr[:, 1], arr[:, 0]))
+    arr, prob, where = arr[order], prob[order], where[order]
+    same = np.all(arr[1:] == arr[:-1], axis=1)
+    if same.any():
+        i = int(np.flatnonzero(same)[0]) + 1
+        raise ModelFileError(path, int(where[i]), "transition given twice")
+    key = arr[:, 0] * (arr[:, 1].max() + 1) + arr[:, 1]
+    uniq, entry_choice = np.unique(key, return_inverse=True)
+    first = np.searchsorted(key, uniq)
+    choice_state = arr[first, 0]
+    choice_local = arr[first, 1]
+    n = int(max(arr[:, 0].max(), arr[:, 2].max())) + 1
+    has_row = np.zeros(n, bool)
+    has_row[choice_state] = True
+    if not has_row.all():
+        raise ModelFileError(
+            path, None, f"deadlock: state {np.flatnonzero(~has_row)[0]} has no choice"
+        )
+    first_line = {int(c): int(where[f]) for c, f in enumerate(first)}
+    prob = _check_rows(path, entry_choice, prob, first_line, uniq.size, normalize)
+    return ExplicitMdp(
+        n_states=n,
+        choice_state=choice_state.astype(np.int32),
+        choice_local=choice_local.astype(np.int32),
+        entry_choice=entry_choice.astype(np.int32),
+        entry_next=arr[:, 2].astype(np.int32),
+        entry_prob=prob,
+        labels={},
+    )

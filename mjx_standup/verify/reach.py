@@ -1,0 +1,342 @@
+"""Sound reachability P(F target) on sparse DTMCs, as jitted fixed points.
+
+Method (STYLE.md rule 8):
+1. Graph precomputation (host, scipy.sparse.csgraph): `no` = states that cannot
+   reach the target (value 0), `yes` = target states and those that reach it with
+   probability 1 (every path avoiding the target can still reach it). The rest are
+   `maybe` states, where the fixed point x = P_mm x + b is unique.
+2. A fast candidate: BiCGSTAB (jax.scipy.sparse.linalg) on (I − P_mm) x = b, with a
+   `segment_sum` mat-vec, float64; or SuperLU (scipy) on the host as the fallback.
+   Solving (I − P_mm) v = 1 too gives v, the expected number of steps in `maybe`.
+3. Certification: with η from the residuals, u = x + ηv and l = x − ηv satisfy
+   F(u) ≤ u and F(l) ≥ l (checked numerically, not assumed). By monotonicity of the
+   Bellman operator F and uniqueness of its fixed point on `maybe`, l ≤ x* ≤ u.
+4. Interval iteration from (l, u) (or from (0, 1) when certification fails) in a
+   `lax.while_loop` until max(u − l) ≤ 2ε; the midpoint is reported with the
+   certified bound max(u − l)/2 ≤ ε.
+
+Plain value iteration with a "successive iterates differ < ε" stop is unsound
+(REFERENCE.md): it is never used here. Interval iteration alone is sound but needs
+~N² steps on a gambler's ruin of size N; the Krylov candidate makes that O(1)
+iterations of refinement in practice, while keeping the certificate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+
+from mjx_standup.verify.dtmc import UNSAFE_LABELS, Dtmc
+
+DEFAULT_EPSILON = 1e-6
+METHODS = ("auto", "krylov", "direct", "interval")
+
+
+@dataclass(frozen=True)
+class ReachResult:
+    """P(F target) from every state, with a certified error bound."""
+
+    values: np.ndarray  # [S] float64, midpoint of [lower, upper]
+    lower: np.ndarray  # [S] float64
+    upper: np.ndarray  # [S] float64
+    bound: float  # max_s (upper − lower) / 2: |values − x*| ≤ bound
+    certified: bool  # bound ≤ the requested epsilon
+    iterations: int  # Krylov iterations + interval-iteration sweeps
+    method: str  # which candidate the certificate started from
+    seconds: float
+
+    def at(self, state: int) -> float:
+        return float(self.values[state])
+
+
+# ---------------------------------------------------------------- graph (host)
+
+
+def _reachable(adj_t: sp.csr_matrix, seeds: np.ndarray) -> np.ndarray:
+    """States from which `seeds` are reachable, given the transposed adjacency."""
+    n = adj_t.shape[0]
+    if not seeds.any():
+        return np.zeros(n, bool)
+    # A super-source n with edges to every seed; BFS over the reversed graph.
+    seed_ids = np.flatnonzero(seeds)
+    extra = sp.csr_matrix(
+        (np.ones(seed_ids.size), (np.zeros(seed_ids.size, int), seed_ids)),
+        shape=(1, n + 1),
+    )
+    g = sp.vstack([sp.hstack([adj_t, sp.csr_matrix((n, 1))]), extra]).tocsr()
+    order = csgraph.breadth_first_order(g, n, directed=True, return_predecessors=False)
+    out = np.zeros(n + 1, bool)
+    out[order] = True
+    return out[:n]
+
+
+def prob01(matrix: sp.csr_matrix, target: np.ndarray):
+    """(no, yes) masks: P = 0 and P = 1 states for F target (targets absorbing)."""
+    target = np.asarray(target, bool)
+    m = matrix.tocsr(copy=True)
+    m.data = (m.data > 0).astype(np.float64)
+    m.eliminate_zeros()
+    # Targets are absorbing for the property: drop their outgoing edges.
+    keep = np.repeat(~target, np.diff(m.indptr))
+    m.data = m.data * keep
+    m.eliminate_zeros()
+    adj_t = m.T.tocsr()
+    no = ~_reachable(adj_t, target)
+    # States that can reach `no` while avoiding the target are not prob-1.
+    yes = ~_reachable(adj_t, no)
+    return no, yes | target
+
+
+# ------------------------------------------------------------- numerics (jax)
+
+
+def _bucket(n: int, lo: int = 256) -> int:
+    """Pad sizes to powers of two so that compiled programs are reused."""
+    return max(lo, 1 << int(np.ceil(np.log2(max(n, 1)))))
+
+
+def bellman(rows, cols, vals, maybe, yes, x):
+    """F(x): P x on `maybe` states, 1 on `yes`, 0 on `no` (all arrays padded)."""
+    px = jax.ops.segment_sum(vals * x[cols], rows, num_segments=x.shape[0])
+    return jnp.where(maybe, px, yes.astype(x.dtype))
+
+
+def krylov_candidate(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter):
+    """BiCGSTAB for x and v on the maybe system (pure; traced inside jit)."""
+    n = x0.shape[0]
+    mf = maybe.astype(x0.dtype)
+
+    def op(z):
+        pz = jax.ops.segment_sum(vals * (mf * z)[cols], rows, num_segments=n)
+        return z - mf * pz
+
+    b = mf * jax.ops.segment_sum(vals * yes.astype(x0.dtype)[cols], rows, n)
+    solve = partial(jax.scipy.sparse.linalg.bicgstab, op, tol=tol, maxiter=maxiter)
+    x, _ = solve(b, x0=mf * x0)
+    v, _ = solve(mf, x0=mf * v0)
+    return x, v
+
+
+def certify(rows, cols, vals, maybe, yes, x, v):
+    """Certified (lower, upper, ok) around a candidate x with step counts v.
+
+    Falls back to the trivial bounds (0, 1) on `maybe` when the check fails. Pure
+    JAX, usable inside a larger jitted program (repair).
+    """
+    dt = x.dtype
+    F = partial(bellman, rows, cols, vals, maybe, yes)
+    yesf = yes.astype(dt)
+    x = jnp.where(maybe, jnp.clip(x, 0.0, 1.0), yesf)
+    v = jnp.where(maybe, jnp.maximum(v, 1.0), 0.0)
+    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(v))
+    x = jnp.where(finite, x, 0.5)
+    v = jnp.where(finite, v, 1.0)
+    r_x = jnp.where(maybe, F(x) - x, 0.0)
+    # v solves v = P_mm v + 1 (no target offset), so its residual uses P v.
+    pv = jax.ops.segment_sum(vals * v[cols], rows, num_segments=v.shape[0])
+    r_v = jnp.where(maybe, pv + 1.0 - v, 0.0)
+    slack = jnp.maximum(1.0 - jnp.max(jnp.abs(r_v)), 1e-300)
+    eta = (4.0 * jnp.max(jnp.abs(r_x)) + 64 * jnp.finfo(dt).eps) / slack
+    u = jnp.where(maybe, jnp.minimum(x + eta * v, 1.0), yesf)
+    lo = jnp.where(maybe, jnp.maximum(x - eta * v, 0.0), yesf)
+    ok = finite & (slack > 1e-12) & jnp.all(F(u) <= u) & jnp.all(F(lo) >= lo)
+    lo = jnp.where(ok, lo, yesf)
+    u = jnp.where(ok, u, jnp.where(maybe, 1.0, yesf))
+    return lo, u, ok
+
+
+def refine(rows, cols, vals, maybe, yes, lo, u, epsilon, max_iter):
+    """Interval iteration from sound bounds until max(u − lo) ≤ 2ε or max_iter."""
+    F = partial(bellman, rows, cols, vals, maybe, yes)
+
+    def cond(c):
+        lo, u, k = c
+        return (jnp.max(u - lo) > 2 * epsilon) & (k < max_iter)
+
+    def body(c):
+        lo, u, k = c
+        return jnp.maximum(lo, F(lo)), jnp.minimum(u, F(u)), k + 1
+
+    return jax.lax.while_loop(cond, body, (lo, u, jnp.int32(0)))
+
+
+@partial(jax.jit, static_argnames=("maxiter",))
+def _krylov_jit(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter):
+    return krylov_candidate(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter)
+
+
+_krylov_many = jax.jit(
+    jax.vmap(krylov_candidate, in_axes=(None, None, None, 0, 0, 0, 0, None, None)),
+    static_argnames=("maxiter",),
+)
+_certify_many = jax.jit(jax.vmap(certify, in_axes=(None, None, None, 0, 0, 0, 0)))
+_refine_many = jax.jit(
+    jax.vmap(refine, in_axes=(None, None, None, 0, 0, 0, 0, None, None))
+)
+
+
+# ------------------------------------------------------------------- public
+
+
+@dataclass(frozen=True)
+class PaddedOperator:
+    """A DTMC's COO arrays padded to bucket sizes, on the device, in float64."""
+
+    rows: jax.Array  # [E_pad] int32
+    cols: jax.Array  # [E_pad] int32
+    vals: jax.Array  # [E_pad] float64
+    n: int  # real number of states
+    n_pad: int
+
+    @classmethod
+    def from_dtmc(cls, dtmc: Dtmc) -> PaddedOperator:
+        n, e = dtmc.n_states, dtmc.n_transitions
+        n_pad, e_pad = _bucket(n + 1), _bucket(e)
+        rows = np.full(e_pad, n_pad - 1, np.int32)
+        cols = np.full(e_pad, n_pad - 1, np.int32)
+        vals = np.zeros(e_pad)
+        rows[:e] = np.repeat(np.arange(n, dtype=np.int32), np.diff(dtmc.indptr))
+        cols[:e] = dtmc.indices
+        vals[:e] = dtmc.probs
+        with jax.enable_x64(True):
+            return cls(
+                jnp.asarray(rows), jnp.asarray(cols), jnp.asarray(vals), n, n_pad
+            )
+
+    def pad(self, a, fill=0):
+        out = np.full(self.n_pad, fill, dtype=np.asarray(a).dtype)
+        out[: self.n] = a
+        return out
+
+
+def _direct_candidate(matrix: sp.csr_matrix, maybe: np.ndarray, yes: np.ndarray):
+    idx = np.flatnonzero(maybe)
+    sub = matrix[idx]
+    a = sub[:, idx]
+    b = np.asarray(sub[:, np.flatnonzero(yes)].sum(axis=1)).ravel()
+    system = (sp.identity(idx.size, format="csc") - a.tocsc()).tocsc()
+    lu = spla.splu(system)
+    x = np.zeros(matrix.shape[0])
+    v = np.zeros(matrix.shape[0])
+    x[idx] = lu.solve(b)
+    v[idx] = lu.solve(np.ones(idx.size))
+    return x, v
+
+
+def reach(
+    dtmc: Dtmc,
+    targets,
+    *,
+    epsilon: float = DEFAULT_EPSILON,
+    method: str = "auto",
+    max_iter: int = 1_000_000,
+    krylov_maxiter: int = 2000,
+) -> list[ReachResult]:
+    """P(F target) for each target mask in `targets` ([K, S] bool, or one [S]).
+
+    All K problems are solved in one batched, jitted call. `method`: "auto"
+    (Krylov candidate, SuperLU fallback for any problem it fails to certify),
+    "krylov", "direct" or "interval" (interval iteration from 0 and 1 only).
+    """
+    if method not in METHODS:
+        raise ValueError(
+            f"unknown method {method!r} (choose from {', '.join(METHODS)})"
+        )
+    if not (0 < epsilon < 1):
+        raise ValueError(f"epsilon must be in (0, 1), got {epsilon}")
+    t0 = time.perf_counter()
+    tmask = np.atleast_2d(np.asarray(targets, bool))
+    matrix = dtmc.matrix()
+    op = PaddedOperator.from_dtmc(dtmc)
+    sets = [prob01(matrix, t) for t in tmask]
+    maybe = np.stack([op.pad(~no & ~yes, False) for no, yes in sets])
+    yes = np.stack([op.pad(yes, False) for _, yes in sets])
+    k = len(sets)
+    args = (op.rows, op.cols, op.vals)
+    used = [method] * k
+    with jax.enable_x64(True):
+        x = np.zeros((k, op.n_pad))
+        v = np.ones((k, op.n_pad))
+        iters = np.zeros(k, np.int64)
+        if method in ("auto", "krylov"):
+            xk, vk = _krylov_many(*args, maybe, yes, x, v, 1e-13, krylov_maxiter)
+            x, v = np.array(xk), np.array(vk)
+            used = ["krylov"] * k
+        elif method == "direct":
+            for i, (no_i, yes_i) in enumerate(sets):
+                x[i, : op.n], v[i, : op.n] = _direct_candidate(
+                    matrix, ~no_i & ~yes_i, yes_i
+                )
+        else:
+            x[:] = np.nan  # no candidate: interval iteration from (0, 1)
+        lo, up, ok = map(np.array, _certify_many(*args, maybe, yes, x, v))
+        gap = (up - lo).max(axis=1)
+        if method == "auto" and (gap > 2 * epsilon).any():
+            # Where the Krylov candidate is not tight enough, try SuperLU.
+            bad = np.flatnonzero(gap > 2 * epsilon)
+            for i in bad:
+                no_i, yes_i = sets[i]
+                x[i, : op.n], v[i, : op.n] = _direct_candidate(
+                    matrix, ~no_i & ~yes_i, yes_i
+                )
+            lo2, up2, ok2 = map(
+                np.array, _certify_many(*args, maybe[bad], yes[bad], x[bad], v[bad])
+            )
+            better = (up2 - lo2).max(axis=1) < gap[bad]
+            for j, i in enumerate(bad):
+                if better[j]:
+                    lo[i], up[i], ok[i], used[i] = lo2[j], up2[j], ok2[j], "direct"
+        for i in range(k):
+            if not ok[i]:
+                used[i] = "interval"
+        lo, up, sweeps = map(
+            np.array, _refine_many(*args, maybe, yes, lo, up, epsilon, max_iter)
+        )
+        iters = iters + sweeps
+    seconds = time.perf_counter() - t0
+    out = []
+    for i in range(k):
+        lower, upper = lo[i, : op.n], up[i, : op.n]
+        bound = float(np.max(upper - lower) / 2) if op.n else 0.0
+        out.append(
+            ReachResult(
+                values=(lower + upper) / 2,
+                lower=lower,
+                upper=upper,
+                bound=bound,
+                certified=bound <= epsilon,
+                iterations=int(iters[i]),
+                method=used[i],
+                seconds=seconds,
+            )
+        )
+    return out
+
+
+def reach_labels(
+    dtmc: Dtmc,
+    labels=None,
+    *,
+    unsafe=UNSAFE_LABELS,
+    epsilon: float = DEFAULT_EPSILON,
+    method: str = "auto",
+) -> dict[str, ReachResult]:
+    """The paper's readings: P(F label) for each label and `total` over `unsafe`."""
+    if labels is None:
+        labels = [k for k in dtmc.labels if k != "init"]
+    names = list(labels)
+    masks = [dtmc.mask(name) for name in names]
+    unsafe = [u for u in unsafe if u in dtmc.labels]
+    if unsafe:
+        names.append("total")
+        masks.append(dtmc.mask(unsafe))
+    results = reach(dtmc, np.stack(masks), epsilon=epsilon, method=method)
+    return dict(zip(names, results))

@@ -1,0 +1,171 @@
+"""Explicit-format I/O: Storm's own fixtures, round trips, and clear errors."""
+
+import os
+
+import numpy as np
+import pytest
+
+from mjx_standup.verify.dtmc import Dtmc
+from mjx_standup.verify.explicit import (
+    ModelFileError,
+    load_dtmc,
+    read_drn,
+    read_lab,
+    read_mdp_tra,
+    read_tra,
+    write_drn,
+    write_lab,
+    write_tra,
+)
+from mjx_standup.verify.reach import reach
+
+
+def test_die_loads_with_expected_shape(storm_files):
+    m = load_dtmc(f"{storm_files}/tra/die.tra", f"{storm_files}/lab/die.lab")
+    assert m.n_states == 13 and m.n_transitions == 20 and m.init == 0
+    np.testing.assert_allclose(m.row_sums(), 1.0)
+    assert m.labels["one"].tolist() == [7]
+
+
+@pytest.mark.parametrize(
+    "name, problem",
+    [
+        ("wrong_format_header1.tra", "STATSE"),
+        ("wrong_format_header2.tra", "bad state id '0.2'"),
+        ("wrong_format_transition.tra", "bad state id '0.5'"),
+        ("dtmc_deadlock.tra", "expected the header 'dtmc'"),
+        ("dtmc_doubledLines.tra", "given twice"),
+        ("mdp.tra", "is not a DTMC"),
+        ("ctmc.tra", "is not a DTMC"),
+    ],
+)
+def test_storm_malformed_tra_fixtures_are_refused(storm_files, name, problem):
+    with pytest.raises(ModelFileError) as e:
+        read_tra(f"{storm_files}/tra/{name}")
+    assert problem in str(e.value) and name in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "name, problem",
+    [
+        ("declarationMisspell.lab", "#DECLARATION"),
+        ("labelForNonexistentState.lab", "state 354"),
+        ("undeclaredLabelsGiven.lab", "'phi' is not declared"),
+        ("noEndTag.lab", "#END"),
+        ("swappedStateAndProposition.lab", "bad state id 'phi'"),
+        ("doubledLines.lab", None),
+    ],
+)
+def test_storm_lab_fixtures(storm_files, name, problem):
+    path = f"{storm_files}/lab/{name}"
+    if problem is None:  # repeated labels are harmless: Storm accepts them too
+        labels = read_lab(path, 6)
+        assert labels["two"].tolist() == [1, 2, 5]
+        return
+    with pytest.raises(ModelFileError) as e:
+        read_lab(path, 10)
+    assert problem in str(e.value)
+
+
+def test_general_dtmc_fixture_accepts_mixed_case_header(storm_files):
+    n, src, dst, prob = read_tra(f"{storm_files}/tra/dtmc_general.tra")
+    assert n == 8 and src.size == 17
+
+
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "body, problem",
+    [
+        ("dtmc\n0 1 0.5\n0 0 0.49\n1 1 1\n", "row 0 sums to 0.99"),
+        ("dtmc\n0 1 -0.5\n0 0 1.5\n1 1 1\n", "not in [0, 1]"),
+        ("dtmc\n0 1 nan\n1 1 1\n", "not in [0, 1]"),
+        ("dtmc\n0 1 1\n", "deadlock: state 1"),
+        ("dtmc\n0 1 1 7\n1 1 1\n", "expected 'source target probability'"),
+        ("", "empty file"),
+    ],
+)
+def test_bad_tra_lines_name_the_line(tmp_path, body, problem):
+    p = _write(tmp_path, "m.tra", body)
+    with pytest.raises(ModelFileError) as e:
+        read_tra(p)
+    assert problem in str(e.value)
+    assert str(e.value).startswith(str(p))
+
+
+def test_substochastic_row_is_refused_or_normalised(tmp_path):
+    # Storm accepts this row and answers 1.0; the true P(F b) of the normalised
+    # chain is 0.49 / 0.49 = 1 only after renormalising, so we refuse by default.
+    p = _write(tmp_path, "m.tra", "dtmc\n0 0 0.5\n0 1 0.49\n1 1 1\n")
+    with pytest.raises(ModelFileError, match="sums to 0.99"):
+        read_tra(p)
+    with pytest.warns(UserWarning, match="normalised 1 rows"):
+        n, src, dst, prob = read_tra(p, normalize=True)
+    np.testing.assert_allclose(prob, [0.5 / 0.99, 0.49 / 0.99, 1.0])
+
+
+def test_missing_init_is_refused(tmp_path):
+    tra = _write(tmp_path, "m.tra", "dtmc\n0 0 1\n")
+    lab = _write(tmp_path, "m.lab", "#DECLARATION\na\n#END\n0 a\n")
+    with pytest.raises(ModelFileError, match="exactly one 'init'"):
+        load_dtmc(tra, lab)
+
+
+def test_missing_file_is_a_model_file_error(tmp_path):
+    with pytest.raises(ModelFileError, match="no such file"):
+        read_tra(tmp_path / "nope.tra")
+
+
+def _random_dtmc(rng, n):
+    src, dst, prob = [], [], []
+    for s in range(n):
+        d = rng.choice(n, size=min(n, int(rng.integers(1, 4))), replace=False)
+        src += [s] * d.size
+        dst += d.tolist()
+        prob += rng.dirichlet(np.ones(d.size)).tolist()
+    return Dtmc.from_coo(n, src, dst, prob, labels={"t": [n - 1]}, init=0)
+
+
+def test_tra_lab_and_drn_round_trip(tmp_path):
+    m = _random_dtmc(np.random.default_rng(3), 30)
+    write_tra(tmp_path / "m.tra", m)
+    write_lab(tmp_path / "m.lab", m)
+    write_drn(tmp_path / "m.drn", m)
+    for back in (
+        load_dtmc(tmp_path / "m.tra", tmp_path / "m.lab"),
+        read_drn(tmp_path / "m.drn"),
+    ):
+        np.testing.assert_array_equal(back.indptr, m.indptr)
+        np.testing.assert_array_equal(back.indices, m.indices)
+        np.testing.assert_array_equal(back.probs, m.probs)
+        assert back.labels["t"].tolist() == [29] and back.init == 0
+
+
+def test_storm_reads_what_we_write(tmp_path):
+    stormpy = pytest.importorskip("stormpy")
+    m = _random_dtmc(np.random.default_rng(4), 25)
+    write_tra(tmp_path / "m.tra", m)
+    write_lab(tmp_path / "m.lab", m)
+    write_drn(tmp_path / "m.drn", m)
+    prop = stormpy.parse_properties('P=? [F "t"]')[0]
+    ours = reach(m, m.mask("t"))[0]
+    for model in (
+        stormpy.build_model_from_explicit(
+            str(tmp_path / "m.tra"), str(tmp_path / "m.lab")
+        ),
+        stormpy.build_model_from_drn(str(tmp_path / "m.drn")),
+    ):
+        assert model.nr_states == 25 and model.nr_transitions == m.n_transitions
+        theirs = stormpy.model_checking(model, prop).get_value(0)
+        assert abs(theirs - ours.at(0)) <= ours.bound + 2e-6
+
+
+def test_storm_mdp_fixture_reads_as_choices(storm_files):
+    mdp = read_mdp_tra(os.path.join(storm_files, "tra", "mdp_general.tra"))
+    assert mdp.n_states == 6
+    sums = np.bincount(mdp.entry_choice, weights=mdp.entry_prob)
+    np.testing.assert_allclose(sums, 1.0)

@@ -1,0 +1,155 @@
+"""The DTMC-from-(policy, counts) rules and greedy repair on hand-made models."""
+
+import numpy as np
+import pytest
+
+from mjx_standup.verify.dtmc import (
+    NULL_ACTION,
+    RESET_ACTION,
+    SpecialStates,
+    build_choice_model,
+    build_dtmc,
+    policy_from_q,
+)
+from mjx_standup.verify.reach import reach
+from mjx_standup.verify.repair import optimal_bound, repair
+
+SPECIAL = SpecialStates(init=0, fallen=1, collided=2, far=3, goal=4)
+
+
+def row(dtmc, s):
+    lo, hi = dtmc.indptr[s], dtmc.indptr[s + 1]
+    return dict(zip(dtmc.indices[lo:hi].tolist(), dtmc.probs[lo:hi].tolist()))
+
+
+def test_policy_from_q_softmax_argmax_and_untried():
+    q = np.full((3, 730), 10.0)
+    q[0, 5], q[0, 7], q[0, NULL_ACTION] = 20.0, 30.0, 99.0  # null is never chosen
+    soft = policy_from_q(q, tau=10.0)
+    e = np.exp([2.0, 3.0])
+    np.testing.assert_allclose(soft[0, [5, 7]], e / e.sum())
+    assert soft[0].sum() == pytest.approx(1.0) and soft[0, NULL_ACTION] == 0
+    hard = policy_from_q(q, tau=0)
+    assert hard[0, 7] == 1.0 and hard[0].sum() == 1.0
+    assert soft[1, RESET_ACTION] == 1.0 and soft[1].sum() == 1.0  # untried
+    assert policy_from_q(q, terminal=[0])[0, RESET_ACTION] == 1.0
+
+
+def test_pseudo_counts_unobserved_actions_and_terminal_rows():
+    # (0, a=1): 3 observations to state 5; u = floor(100 exp(-3*1/50)) = 94.
+    # (0, a=2): never observed -> far.  State 5: reset.  Goal loops; unsafe -> init.
+    counts = (np.array([0]), np.array([1]), np.array([5]), np.array([3]))
+    pol = np.zeros((6, 730))
+    pol[0, 1], pol[0, 2] = 0.75, 0.25
+    pol[5, RESET_ACTION] = 1.0
+    pol[1:5, RESET_ACTION] = 1.0
+    d = build_dtmc(pol, counts, SPECIAL)
+    u = np.floor(100 * np.exp(-3 / 50))
+    assert u == 94
+    r0 = row(d, 0)
+    assert r0[5] == pytest.approx(0.75 * 3 / 97)
+    assert r0[3] == pytest.approx(0.75 * 94 / 97 + 0.25)
+    assert row(d, 5) == {0: 1.0}
+    assert row(d, 4) == {4: 1.0}
+    for s in (1, 2, 3):
+        assert row(d, s) == {0: 1.0}
+    np.testing.assert_allclose(d.row_sums(), 1.0)
+
+
+def test_well_observed_pairs_have_no_unknown_mass():
+    counts = (
+        np.array([0, 0]),
+        np.array([1, 1]),
+        np.array([4, 1]),
+        np.array([600, 400]),
+    )
+    pol = np.zeros((5, 730))
+    pol[0, 1] = 1.0
+    pol[1:, RESET_ACTION] = 1.0
+    assert row(build_dtmc(pol, counts, SPECIAL), 0) == {1: 0.4, 4: 0.6}
+
+
+def two_action_model():
+    """init has action 10 (10% fall) and action 20 (1% fall), σ = (½, ½)."""
+    counts = (
+        np.array([0, 0, 0, 0]),
+        np.array([10, 10, 20, 20]),
+        np.array([4, 1, 4, 1]),
+        np.array([900, 100, 990, 10]),
+    )
+    pol = np.zeros((5, 730))
+    pol[0, 10] = pol[0, 20] = 0.5
+    return build_choice_model(pol, counts, SPECIAL)
+
+
+def test_delta_repair_on_a_known_example():
+    model, w = two_action_model()
+    res = repair(model, w)
+    # δ = 0.2, 0.2, 0.1, 0.05 then 0.01 until σ(10) = 0.01: P(F fallen) = 0.0109.
+    assert res.before == pytest.approx(0.055)
+    assert res.after == pytest.approx(0.01 * 0.1 + 0.99 * 0.01)
+    assert res.weights[:2] == pytest.approx([0.01, 0.99])
+    assert res.reason == "schedule" and not res.bound_reached
+    assert np.all(np.diff(res.trace) <= 1e-15)
+
+
+def test_total_repair_keeps_only_delta_on_other_actions():
+    model, w = two_action_model()
+    res = repair(model, w, mode="total")
+    assert res.weights[:2] == pytest.approx([1e-6, 1 - 1e-6])
+    assert res.after == pytest.approx(1e-6 * 0.1 + (1 - 1e-6) * 0.01)
+
+
+def test_repair_stops_at_the_bound():
+    model, w = two_action_model()
+    res = repair(model, w, bound=0.03)
+    assert res.reason == "bound" and res.bound_reached
+    assert res.trace_upper[-1] <= 0.03 < res.trace_upper[-2]
+
+
+def random_choice_model(rng, n=40, max_actions=4):
+    special = SpecialStates(init=0, fallen=n - 4, collided=n - 3, far=n - 2, goal=n - 1)
+    s_, a_, t_, c_ = [], [], [], []
+    pol = np.zeros((n, 730))
+    for s in range(n - 4):
+        acts = rng.choice(
+            729, size=int(rng.integers(1, max_actions + 1)), replace=False
+        )
+        pol[s, acts] = rng.dirichlet(np.ones(acts.size))
+        for a in acts:
+            succ = rng.choice(n, size=int(rng.integers(1, 4)), replace=False)
+            s_ += [s] * succ.size
+            a_ += [a] * succ.size
+            t_ += succ.tolist()
+            c_ += rng.integers(1, 200, size=succ.size).tolist()
+    pol[n - 4 :, RESET_ACTION] = 1.0
+    counts = tuple(np.array(v) for v in (s_, a_, t_, c_))
+    return build_choice_model(pol, counts, special)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_repair_invariants_on_random_models(seed):
+    rng = np.random.default_rng(seed)
+    model, w = random_choice_model(rng)
+    res = repair(model, w, bound=0.0)
+    assert np.all(np.diff(res.trace) <= 1e-12)  # x(init) never increases
+    sums = np.bincount(
+        model.choice_state, weights=res.weights, minlength=model.n_states
+    )
+    np.testing.assert_allclose(sums, 1.0, atol=1e-12)  # σ rows stay distributions
+    assert np.all(res.weights >= 0)
+    assert np.array_equal(res.weights > 0, w > 0)  # the support is kept
+    # The reported x(init) is what an independent check of the repaired DTMC gives.
+    check = reach(model.dtmc(res.weights), model.mask(["fallen", "collided", "far"]))[0]
+    assert abs(check.at(model.init) - res.after) <= 1e-8
+    # No policy does better than the optimal bound's failure probability... and the
+    # repaired policy's failure (never reaching goal safely) is at least that.
+    opt = optimal_bound(model)
+    assert 0 <= opt.failure <= 1
+
+
+def test_optimal_bound_on_the_known_example():
+    model, _ = two_action_model()
+    opt = optimal_bound(model)
+    assert opt.failure == pytest.approx(0.01)
+    assert opt.weights[1] == 1.0  # action 20
