@@ -41,6 +41,34 @@ def timed(fn, repeat):
     return statistics.median(times), out
 
 
+def device_solve_time(dtmc, target, repeat):
+    """The jitted part alone (Krylov candidate, certificate, refinement), with the
+    operator and the prob0/prob1 masks already on the device."""
+    import importlib
+
+    import jax.numpy as jnp
+
+    R = importlib.import_module("mjx_standup.verify.reach")
+    no, yes = R.prob01(dtmc.matrix(), target)
+    op = R.PaddedOperator.from_dtmc(dtmc)
+    with jax.enable_x64(True):
+        maybe = jnp.asarray(op.pad(~no & ~yes, False)[None])
+        yes_d = jnp.asarray(op.pad(yes, False)[None])
+        x0 = jnp.zeros((1, op.n_pad))
+        v0 = jnp.ones((1, op.n_pad))
+        args = (op.rows, op.cols, op.vals, maybe, yes_d)
+
+        def run():
+            x, v = R._krylov_many(*args, x0, v0, 1e-13, 2000)
+            lo, up, ok = R._certify_many(*args, x, v)
+            lo, up, k = R._refine_many(*args, lo, up, 1e-6, 100_000)
+            return up.block_until_ready()
+
+        run()
+        t, _ = timed(run, repeat)
+    return t
+
+
 def storm_files_check(dtmc, target, tmp):
     import stormpy
 
@@ -90,10 +118,16 @@ def main(argv=None):
     ap.add_argument("--storm-sweeps", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-storm", action="store_true")
+    ap.add_argument(
+        "--self-loop",
+        type=int,
+        default=0,
+        help="pipe_model self_loop (1500: ~8K naive VI sweeps)",
+    )
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
 
-    model, w, special = pipe_model()
+    model, w, special = pipe_model(self_loop=args.self_loop)
     dtmc = model.dtmc(w)
     target = model.mask(UNSAFE)
     row = {
@@ -104,12 +138,14 @@ def main(argv=None):
         "states": dtmc.n_states,
         "transitions": dtmc.n_transitions,
         "choices": model.n_choices,
+        "self_loop": args.self_loop,
     }
     t0 = time.perf_counter()
-    first = reach(dtmc, target)[0]
+    reach(dtmc, target)
     row["reach_first_s"] = time.perf_counter() - t0
     row["reach_s"], res = timed(lambda: reach(dtmc, target)[0], args.repeat)
     row.update(reach_value=res.at(0), reach_bound=res.bound, reach_method=res.method)
+    row["reach_device_s"] = device_solve_time(dtmc, target, args.repeat)
     for method in ("direct", "interval"):
         reach(dtmc, target, method=method)
         row[f"reach_{method}_s"], r = timed(
@@ -122,7 +158,9 @@ def main(argv=None):
     row["repair_first_s"] = time.perf_counter() - t0
     row["repair_s"], rep = timed(lambda: repair(model, w), 2)
     row.update(
-        repair_sweeps=rep.sweeps, repair_before=rep.before, repair_after=rep.after,
+        repair_sweeps=rep.sweeps,
+        repair_before=rep.before,
+        repair_after=rep.after,
         repair_reason=rep.reason,
     )
     if not args.no_storm:

@@ -21,8 +21,14 @@ def pipe_model(
     successors: int = 5,
     seed: int = 0,
     tau: float = 10.0,
+    self_loop: int = 0,
 ):
-    """Returns (model, weights, special) with about 400K DTMC transitions."""
+    """Returns (model, weights, special) with about 400K DTMC transitions.
+
+    `self_loop` adds that many observations of "stayed in the same discretized
+    state" to every (s, a): learned pipes have many such steps, and they make the
+    chain mix slowly (the reference's anchor chain needed ~10K naive VI sweeps).
+    """
     rng = np.random.default_rng(seed)
     n_core = n_states - 4
     special = SpecialStates(
@@ -55,10 +61,15 @@ def pipe_model(
                 else:
                     nxt.append(int(rng.integers(starts[lay + 1], starts[lay + 2])))
             nxt = np.unique(nxt)
+            c = rng.integers(1, 60, size=nxt.size)
+            if self_loop:
+                c = np.where(nxt == s, c + self_loop, c)
+                if s not in nxt:
+                    nxt, c = np.append(nxt, s), np.append(c, self_loop)
             s_list += [s] * nxt.size
             a_list += [int(a)] * nxt.size
             t_list += nxt.tolist()
-            c_list += rng.integers(1, 60, size=nxt.size).tolist()
+            c_list += c.tolist()
     policy = np.zeros((n_states, 730))
     policy[policy_rows, policy_cols] = policy_vals
     policy[n_core:, RESET_ACTION] = 1.0

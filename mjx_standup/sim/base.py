@@ -1,0 +1,104 @@
+"""Loads the Bioloid MJCF and resolves every index by name (never `qpos[7:]`).
+
+`RobotSpec` holds the integer index arrays both backends use: qpos/qvel addresses
+of the 18 joints in the paper's order, the actuator of each joint, the joints of
+each of the 6 commanded groups, joint ranges, and the geom ids that terminal
+detection needs.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mjx_standup.sim import constants as C
+
+
+class ModelError(ValueError):
+    """The MJCF is missing, malformed, or lacks a required name."""
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    qpos_adr: np.ndarray  # [18] int, qpos address of each joint (paper order)
+    qvel_adr: np.ndarray  # [18] int
+    actuator: np.ndarray  # [18] int, actuator driving each joint
+    group_joint: np.ndarray  # [6, 2] int, joint index (0..17) of (right, left)
+    held_joint: np.ndarray  # [6] int, joints that hold 0
+    lo: np.ndarray  # [18] float, joint range
+    hi: np.ndarray  # [18] float
+    torso_body: int
+    floor_geom: int
+    head_geom: int
+    foot_geoms: np.ndarray  # [2] int
+    robot_geoms: np.ndarray  # [G] bool, geoms that belong to the robot
+    pair_geoms: np.ndarray  # [P, 2] int, the self-collision pairs
+    sensor_quat_adr: int
+    mass: float
+    standing_height: float  # torso-origin height with soles on the floor
+
+
+def load_model(path: str | os.PathLike | None = None) -> mujoco.MjModel:
+    path = C.MODEL_XML if path is None else path
+    if not os.path.exists(path):
+        raise ModelError(f"{path}: no such model file")
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "cannot load"
+        raise ModelError(f"{path}: {first}") from None
+
+
+def _id(model, kind, name):
+    i = mujoco.mj_name2id(model, kind, name)
+    if i < 0:
+        raise ModelError(f"the model has no {kind.name.lower()[5:]} named {name!r}")
+    return i
+
+
+def robot_spec(model: mujoco.MjModel) -> RobotSpec:
+    J, G = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_GEOM
+    jids = [_id(model, J, n) for n in C.JOINTS]
+    trn = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
+    missing = [C.JOINTS[k] for k, j in enumerate(jids) if j not in trn]
+    if missing:
+        raise ModelError(f"no actuator drives {', '.join(missing)}")
+    index = {n: k for k, n in enumerate(C.JOINTS)}
+    group = np.array(
+        [[index[f"{s}_{g}_joint"] for s in C.SIDES] for g in C.GROUPS], np.int32
+    )
+    held = np.array(
+        [index[f"{s}_{h}_joint"] for h in C.HELD for s in C.SIDES], np.int32
+    )
+    torso = _id(model, mujoco.mjtObj.mjOBJ_BODY, C.TORSO_BODY)
+    robot = np.zeros(model.ngeom, bool)
+    robot[model.geom_bodyid >= torso] = True
+    pairs = np.stack([model.pair_geom1, model.pair_geom2], axis=1).astype(np.int32)
+    sensor = _id(model, mujoco.mjtObj.mjOBJ_SENSOR, "torso_quat")
+    # Standing height: zero pose, sole at z = 0.
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    data.qpos[3:7] = (1, 0, 0, 0)
+    mujoco.mj_kinematics(model, data)
+    sole = data.site_xpos[_id(model, mujoco.mjtObj.mjOBJ_SITE, "right_sole")][2]
+    return RobotSpec(
+        qpos_adr=np.array([model.jnt_qposadr[j] for j in jids], np.int32),
+        qvel_adr=np.array([model.jnt_dofadr[j] for j in jids], np.int32),
+        actuator=np.array([trn[j] for j in jids], np.int32),
+        group_joint=group,
+        held_joint=held,
+        lo=np.array([model.jnt_range[j, 0] for j in jids]),
+        hi=np.array([model.jnt_range[j, 1] for j in jids]),
+        torso_body=torso,
+        floor_geom=_id(model, G, C.FLOOR_GEOM),
+        head_geom=_id(model, G, C.HEAD_GEOM),
+        foot_geoms=np.array([_id(model, G, n) for n in C.FOOT_GEOMS], np.int32),
+        robot_geoms=robot,
+        pair_geoms=pairs,
+        sensor_quat_adr=int(model.sensor_adr[sensor]),
+        mass=float(model.body_subtreemass[torso]),
+        standing_height=float(data.qpos[2] - sole),
+    )

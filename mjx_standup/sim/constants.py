@@ -1,0 +1,76 @@
+"""Names and fixed numbers of the Bioloid model and the 730-action interface.
+
+No logic lives here (STYLE.md rule 6): joint, body and geom names, the six coupled
+joint groups in action order, the action-id encoding constants, control timing.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+MODEL_XML = Path(__file__).parent / "assets" / "bioloid.xml"
+
+SIDES = ("right", "left")
+JOINTS_PER_SIDE = (
+    "shoulder_swing",
+    "shoulder_lateral",
+    "elbow",
+    "hip_twist",
+    "hip_lateral",
+    "hip_swing",
+    "knee",
+    "ankle_swing",
+    "ankle_lateral",
+)
+# The paper's 18 joint angles, in this order (right side first, then left).
+JOINTS = tuple(f"{side}_{j}_joint" for side in SIDES for j in JOINTS_PER_SIDE)
+# The 6 commanded groups, in action order (REFERENCE.md "Actions").
+GROUPS = (
+    "shoulder_swing",
+    "shoulder_lateral",
+    "elbow",
+    "hip_swing",
+    "knee",
+    "ankle_swing",
+)
+# Joints that are never commanded: they hold 0.
+HELD = ("hip_twist", "hip_lateral", "ankle_lateral")
+
+STEP_RAD = math.radians(30.0)  # one action unit
+N_INCREMENT_ACTIONS = 729
+NULL_ACTION = 364  # all zeros: the paper's "skip"
+RESET_ACTION = 729  # ends the episode
+N_ACTIONS = 730
+
+CONTROL_PERIOD_S = 0.05  # one control period; the reference allowed 20 per action
+MAX_PERIODS = 20
+STATIONARY_TOL = 0.01  # max |Δ observation| between control periods
+
+# Servo sign of each joint relative to our mirrored convention, for a real robot's
+# raw units: raw = neutral + SERVO_SIGN * q / 0.005119 (BIOLOID.md section 1-2).
+SERVO_SIGN = {
+    "right_shoulder_swing_joint": 1,
+    "left_shoulder_swing_joint": -1,
+    "right_shoulder_lateral_joint": 1,
+    "left_shoulder_lateral_joint": -1,
+    "right_elbow_joint": 1,
+    "left_elbow_joint": -1,
+    "right_hip_twist_joint": -1,
+    "left_hip_twist_joint": 1,
+    "right_hip_lateral_joint": 1,
+    "left_hip_lateral_joint": -1,
+    "right_hip_swing_joint": -1,
+    "left_hip_swing_joint": 1,
+    "right_knee_joint": -1,
+    "left_knee_joint": 1,
+    "right_ankle_swing_joint": 1,
+    "left_ankle_swing_joint": -1,
+    "right_ankle_lateral_joint": -1,
+    "left_ankle_lateral_joint": 1,
+}
+
+FLOOR_GEOM = "floor"
+HEAD_GEOM = "head"
+TORSO_BODY = "torso"
+FOOT_GEOMS = ("right_foot", "left_foot")
