@@ -103,23 +103,58 @@ def _bucket(n: int, lo: int = 256) -> int:
     return max(lo, 1 << int(np.ceil(np.log2(max(n, 1)))))
 
 
+def _matvec(rows, cols, vals, x):
+    # Rows are sorted (CSR order, padding last): the sorted scatter is ~2x faster.
+    return jax.ops.segment_sum(
+        vals * x[cols], rows, num_segments=x.shape[0], indices_are_sorted=True
+    )
+
+
 def bellman(rows, cols, vals, maybe, yes, x):
     """F(x): P x on `maybe` states, 1 on `yes`, 0 on `no` (all arrays padded)."""
-    px = jax.ops.segment_sum(vals * x[cols], rows, num_segments=x.shape[0])
-    return jnp.where(maybe, px, yes.astype(x.dtype))
+    return jnp.where(maybe, _matvec(rows, cols, vals, x), yes.astype(x.dtype))
+
+
+def leaving(rows, cols, vals, n):
+    """(off-diagonal values, Σ_{s' ≠ s} P(s, s') per state).
+
+    The leaving mass is summed from the off-diagonal entries, not computed as
+    1 − P(s, s), which would lose all precision on near-one self-loops.
+    """
+    off = jnp.where(rows == cols, 0.0, vals)
+    return off, jax.ops.segment_sum(off, rows, num_segments=n, indices_are_sorted=True)
+
+
+def jacobi(rows, cols, off, out, maybe, yes, x):
+    """The self-loop-eliminated operator F'(x) = Σ_{s'≠s} P(s, s') x(s') / (1 − P_ss).
+
+    Monotone, with the fixed points of F, and F'(x) ≥ x ⟺ F(x) ≥ x on `maybe`
+    states, so interval iteration with F' is exactly as sound as with F, and
+    much faster where learned models have heavy self-loops.
+    """
+    px = _matvec(rows, cols, off, x)
+    scale = jnp.maximum(out, jnp.finfo(x.dtype).tiny)
+    return jnp.where(maybe, px / scale, yes.astype(x.dtype))
 
 
 def krylov_candidate(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter):
-    """BiCGSTAB for x and v on the maybe system (pure; traced inside jit)."""
+    """Jacobi-preconditioned BiCGSTAB for x and v on the maybe system (pure)."""
     n = x0.shape[0]
     mf = maybe.astype(x0.dtype)
+    _, out = leaving(rows, cols, vals, n)
+    dinv = jnp.where(maybe, 1.0 / jnp.maximum(out, 1e-300), 1.0)
 
     def op(z):
-        pz = jax.ops.segment_sum(vals * (mf * z)[cols], rows, num_segments=n)
-        return z - mf * pz
+        return z - mf * _matvec(rows, cols, vals, mf * z)
 
-    b = mf * jax.ops.segment_sum(vals * yes.astype(x0.dtype)[cols], rows, n)
-    solve = partial(jax.scipy.sparse.linalg.bicgstab, op, tol=tol, maxiter=maxiter)
+    b = mf * _matvec(rows, cols, vals, yes.astype(x0.dtype))
+    solve = partial(
+        jax.scipy.sparse.linalg.bicgstab,
+        op,
+        tol=tol,
+        maxiter=maxiter,
+        M=lambda z: dinv * z,
+    )
     x, _ = solve(b, x0=mf * x0)
     v, _ = solve(mf, x0=mf * v0)
     return x, v
@@ -141,7 +176,7 @@ def certify(rows, cols, vals, maybe, yes, x, v):
     v = jnp.where(finite, v, 1.0)
     r_x = jnp.where(maybe, F(x) - x, 0.0)
     # v solves v = P_mm v + 1 (no target offset), so its residual uses P v.
-    pv = jax.ops.segment_sum(vals * v[cols], rows, num_segments=v.shape[0])
+    pv = _matvec(rows, cols, vals, v)
     r_v = jnp.where(maybe, pv + 1.0 - v, 0.0)
     slack = jnp.maximum(1.0 - jnp.max(jnp.abs(r_v)), 1e-300)
     eta = (4.0 * jnp.max(jnp.abs(r_x)) + 64 * jnp.finfo(dt).eps) / slack
@@ -154,8 +189,9 @@ def certify(rows, cols, vals, maybe, yes, x, v):
 
 
 def refine(rows, cols, vals, maybe, yes, lo, u, epsilon, max_iter):
-    """Interval iteration from sound bounds until max(u − lo) ≤ 2ε or max_iter."""
-    F = partial(bellman, rows, cols, vals, maybe, yes)
+    """Interval iteration (Jacobi form) from sound bounds until max(u − lo) ≤ 2ε."""
+    off, out = leaving(rows, cols, vals, lo.shape[0])
+    F = partial(jacobi, rows, cols, off, out, maybe, yes)
 
     def cond(c):
         lo, u, k = c

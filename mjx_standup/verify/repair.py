@@ -109,7 +109,9 @@ def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
 
 def _repair_step(pm, w, x, delta, repairable, total):
     """One greedy sweep: move mass to a_safe in every repairable state."""
-    u_c = jax.ops.segment_sum(pm.ep * x[pm.en], pm.ec, num_segments=pm.c_pad)
+    u_c = jax.ops.segment_sum(
+        pm.ep * x[pm.en], pm.ec, num_segments=pm.c_pad, indices_are_sorted=True
+    )
     live = w > 0
     big = jnp.inf
     u_live = jnp.where(live, u_c, big)
@@ -122,7 +124,9 @@ def _repair_step(pm, w, x, delta, repairable, total):
     # Strictly worse actions only: ties with a_safe are left alone.
     can = can & (u_c > best[pm.cs])
     give = jnp.where(can, jnp.where(total, w - delta, delta), 0.0)
-    gain = jax.ops.segment_sum(give, pm.cs, num_segments=pm.n_pad)
+    gain = jax.ops.segment_sum(
+        give, pm.cs, num_segments=pm.n_pad, indices_are_sorted=True
+    )
     w_new = w - give + jnp.where(is_safe, gain[pm.cs], 0.0)
     return w_new, jnp.any(can)
 

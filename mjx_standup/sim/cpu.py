@@ -1,0 +1,141 @@
+"""The same environment on MuJoCo C (`mujoco.MjData`), for one robot on the host.
+
+Semantics are those of `sim/env.py` (targets, settling rule, terminal rules from
+`sim/task.py`), so the two backends can be compared step by step. Used by
+`mjx-standup scripted --backend mujoco`, by rendering and by the tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from mjx_standup.sim import constants as C
+from mjx_standup.sim import task
+from mjx_standup.sim.actions import decode
+from mjx_standup.sim.base import load_model, robot_spec
+
+
+@dataclasses.dataclass
+class CpuFault:
+    """NumPy twin of `FaultParams` (see sim/faults.py)."""
+
+    enabled: np.ndarray
+    encoder_ok: np.ndarray
+    gain: np.ndarray
+    noise: np.ndarray
+    action_collides: np.ndarray
+
+    @classmethod
+    def from_params(cls, fault) -> CpuFault:
+        return cls(
+            **{
+                f.name: np.asarray(getattr(fault, f.name))
+                for f in dataclasses.fields(fault)
+            }
+        )
+
+
+class CpuStandup:
+    def __init__(
+        self, model_path=None, fault=None, joint_noise=0.0, friction=1.0, seed=0
+    ):
+        from mjx_standup.sim.faults import FaultParams
+
+        self.model = load_model(model_path)
+        if friction != 1.0:
+            self.model.geom_friction[:, 0] *= friction
+        self.spec = robot_spec(self.model)
+        self.fault = CpuFault.from_params(
+            fault if fault is not None else FaultParams.none()
+        )
+        self.joint_noise = joint_noise
+        self.substeps = int(round(C.CONTROL_PERIOD_S / self.model.opt.timestep))
+        self.rng = np.random.default_rng(seed)
+        self.reset()
+
+    def reset(self):
+        self.data = mujoco.MjData(self.model)
+        noise = self.rng.uniform(-1.0, 1.0, 18) * self.joint_noise
+        self.data.qpos[self.spec.qpos_adr] += noise
+        mujoco.mj_forward(self.model, self.data)
+        self.peak = float(self.data.qpos[2])
+        self.outcome = task.RUNNING
+        self.steps = 0
+        self.periods = 0
+        return self.obs()
+
+    def raw(self) -> np.ndarray:
+        d, s = self.data, self.spec
+        return np.concatenate(
+            [d.subtree_com[s.torso_body], d.qpos[3:7], d.qpos[s.qpos_adr]]
+        )
+
+    def obs(self) -> np.ndarray:
+        d, s = self.data, self.spec
+        return task.observation(
+            np,
+            d.subtree_com[s.torso_body].copy(),
+            d.qpos[3:7].copy(),
+            d.qpos[s.qpos_adr].copy(),
+            self.fault.encoder_ok,
+        )
+
+    def flags(self):
+        d, s = self.data, self.spec
+        n = d.ncon
+        dist = np.array([d.contact[i].dist for i in range(n)])
+        g1 = np.array([d.contact[i].geom1 for i in range(n)], int)
+        g2 = np.array([d.contact[i].geom2 for i in range(n)], int)
+        return task.flags(
+            np,
+            s,
+            d.xmat[s.torso_body].reshape(3, 3),
+            d.qpos[2],
+            self.peak,
+            d.qpos[s.qpos_adr],
+            d.qpos,
+            d.qvel,
+            dist,
+            g1,
+            g2,
+        )
+
+    def targets(self, action: int) -> np.ndarray:
+        s, f = self.spec, self.fault
+        q = self.data.qpos[s.qpos_adr].copy()
+        vec = decode(int(action)).astype(float)
+        dq = np.zeros(18)
+        dq[s.group_joint[:, 0]] = vec
+        dq[s.group_joint[:, 1]] = vec
+        offset = self.rng.uniform(-1.0, 1.0, 18) * f.noise
+        target = q + C.STEP_RAD * dq * f.gain + offset
+        target[s.held_joint] = 0.0
+        return np.clip(target, s.lo, s.hi) * f.enabled
+
+    def step(self, action: int) -> int:
+        """Apply one action (0..729); returns the outcome code."""
+        if self.outcome != task.RUNNING:
+            return self.outcome
+        if action == C.RESET_ACTION:
+            self.outcome = task.RESET
+            return self.outcome
+        self.data.ctrl[self.spec.actuator] = self.targets(action)
+        prev = self.raw()
+        for k in range(C.MAX_PERIODS):  # noqa: B007 (read after the loop)
+            for _ in range(self.substeps):
+                mujoco.mj_step(self.model, self.data)
+            now = self.raw()
+            moving = np.max(np.abs(now - prev)) >= C.STATIONARY_TOL
+            prev = now
+            if not moving:
+                break
+        self.periods = k + 1
+        self.steps += 1
+        self.peak = max(self.peak, float(self.data.qpos[2]))
+        goal, fallen, collided, unstable = self.flags()
+        collided = collided or bool(self.fault.action_collides[action])
+        self.outcome = int(task.outcome(np, goal, fallen, collided, unstable))
+        return self.outcome

@@ -1,0 +1,230 @@
+"""The stand-up environment on MJX: pure `reset(key, params)` / `step(state, action,
+params)` for one robot, lifted with `jax.vmap` (STYLE.md rules 1-3).
+
+One action step (REFERENCE.md "Executing an action"): for every commanded joint,
+target = measured angle + 30°·a_i (times a partial fault's fraction, plus a random
+fault's offset), held joints target 0, disabled actuators target 0; then control
+periods of 50 ms are simulated until the observation changes by less than 0.01
+between periods or 20 periods have passed. Under `vmap` the bounded `while_loop`
+lets each robot of a batch settle independently (finished robots are frozen).
+Once an episode has an outcome, further steps leave the state unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mjx_standup.sim import constants as C
+from mjx_standup.sim import task
+from mjx_standup.sim.actions import decode
+from mjx_standup.sim.base import load_model, robot_spec
+from mjx_standup.sim.faults import FaultParams
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EnvParams:
+    """Everything a sweep may vary: faults and perturbations."""
+
+    fault: FaultParams
+    joint_noise: jax.Array  # [] float32, half-width of the initial joint noise (rad)
+    friction_scale: jax.Array  # [] float32, multiplies the sliding friction
+
+    @classmethod
+    def default(cls, fault: FaultParams | None = None, joint_noise=0.0, friction=1.0):
+        return cls(
+            fault=FaultParams.none() if fault is None else fault,
+            joint_noise=jnp.float32(joint_noise),
+            friction_scale=jnp.float32(friction),
+        )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EnvState:
+    data: mjx.Data
+    obs: jax.Array  # [25] float32, the paper's observation (faults applied)
+    outcome: jax.Array  # [] int32, task.RUNNING / GOAL / FALLEN / ...
+    steps: jax.Array  # [] int32, actions taken
+    periods: jax.Array  # [] int32, control periods the last action took
+    peak: jax.Array  # [] float32, highest torso height so far
+    key: jax.Array  # PRNG key for random faults
+
+    def replace(self, **kw) -> EnvState:
+        return dataclasses.replace(self, **kw)
+
+
+class StandupEnv:
+    """Holds the static model; `reset` and `step` are pure and jittable."""
+
+    def __init__(self, model_path=None):
+        self.mj_model = load_model(model_path)
+        self.spec = robot_spec(self.mj_model)
+        self.mx = mjx.put_model(self.mj_model)
+        self.substeps = int(round(C.CONTROL_PERIOD_S / self.mj_model.opt.timestep))
+        s = self.spec
+        self._qpos_adr = jnp.asarray(s.qpos_adr)
+        self._qvel_adr = jnp.asarray(s.qvel_adr)
+        self._actuator = jnp.asarray(s.actuator)
+        self._group = jnp.asarray(s.group_joint)
+        self._held = jnp.asarray(s.held_joint)
+        self._lo, self._hi = jnp.asarray(s.lo), jnp.asarray(s.hi)
+        self._data0 = mjx.make_data(self.mx)
+
+    # -------------------------------------------------------------- helpers
+    def _raw(self, d: mjx.Data) -> jax.Array:
+        """True 25-vector (no faults): what the stationarity test compares."""
+        return jnp.concatenate(
+            [d.subtree_com[self.spec.torso_body], d.qpos[3:7], d.qpos[self._qpos_adr]]
+        )
+
+    def _obs(self, d, fault):
+        return task.observation(
+            jnp,
+            d.subtree_com[self.spec.torso_body],
+            d.qpos[3:7],
+            d.qpos[self._qpos_adr],
+            fault.encoder_ok,
+        )
+
+    def _flags(self, d, peak):
+        c = d._impl.contact if not hasattr(d, "contact") else d.contact
+        xmat = d.xmat[self.spec.torso_body]
+        return task.flags(
+            jnp,
+            self.spec,
+            xmat,
+            d.qpos[2],
+            peak,
+            d.qpos[self._qpos_adr],
+            d.qpos,
+            d.qvel,
+            c.dist,
+            c.geom1,
+            c.geom2,
+        )
+
+    def targets(self, q, action, fault, key):
+        """Position targets [18] for an increment action from measured angles q."""
+        vec = decode(jnp.clip(action, 0, C.N_INCREMENT_ACTIONS - 1)).astype(q.dtype)
+        dq = jnp.zeros(18, q.dtype)
+        dq = dq.at[self._group[:, 0]].set(vec).at[self._group[:, 1]].set(vec)
+        offset = jax.random.uniform(key, (18,), q.dtype, -1.0, 1.0) * fault.noise
+        target = q + C.STEP_RAD * dq * fault.gain + offset
+        target = target.at[self._held].set(0.0)
+        target = jnp.clip(target, self._lo, self._hi)
+        return target * fault.enabled  # a dead servo holds its zero position
+
+    # ------------------------------------------------------------------ api
+    def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
+        k_noise, k_state = jax.random.split(key)
+        noise = jax.random.uniform(k_noise, (18,), minval=-1.0, maxval=1.0)
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        qpos = qpos.at[self._qpos_adr].add(noise * params.joint_noise)
+        d = self._data0.replace(qpos=qpos)
+        d = mjx.forward(self._model(params), d)
+        return EnvState(
+            data=d,
+            obs=self._obs(d, params.fault),
+            outcome=jnp.int32(task.RUNNING),
+            steps=jnp.int32(0),
+            periods=jnp.int32(0),
+            peak=d.qpos[2],
+            key=k_state,
+        )
+
+    def _model(self, params):
+        friction = self.mx.geom_friction.at[:, 0].multiply(params.friction_scale)
+        return self.mx.replace(geom_friction=friction)
+
+    def _act(self, state: EnvState, action, params: EnvParams) -> EnvState:
+        model = self._model(params)
+        key, k_act = jax.random.split(state.key)
+        d = state.data
+        target = self.targets(d.qpos[self._qpos_adr], action, params.fault, k_act)
+        d = d.replace(ctrl=d.ctrl.at[self._actuator].set(target))
+
+        def period(d):
+            return jax.lax.fori_loop(
+                0, self.substeps, lambda _, x: mjx.step(model, x), d
+            )
+
+        def cond(c):
+            _, _, k, moving = c
+            return moving & (k < C.MAX_PERIODS)
+
+        def body(c):
+            d, prev, k, _ = c
+            d = period(d)
+            now = self._raw(d)
+            moving = jnp.max(jnp.abs(now - prev)) >= C.STATIONARY_TOL
+            return d, now, k + 1, moving
+
+        d, _, k, _ = jax.lax.while_loop(
+            cond, body, (d, self._raw(d), jnp.int32(0), jnp.bool_(True))
+        )
+        peak = jnp.maximum(state.peak, d.qpos[2])
+        goal, fallen, collided, unstable = self._flags(d, peak)
+        collided = collided | params.fault.action_collides[action]
+        outcome = task.outcome(jnp, goal, fallen, collided, unstable)
+        return state.replace(
+            data=d,
+            obs=self._obs(d, params.fault),
+            outcome=outcome.astype(jnp.int32),
+            steps=state.steps + 1,
+            periods=k,
+            peak=peak,
+            key=key,
+        )
+
+    def step(self, state: EnvState, action, params: EnvParams) -> EnvState:
+        """One action (id 0..729) for one robot; a finished episode is unchanged."""
+        action = jnp.asarray(action, jnp.int32)
+        running = state.outcome == task.RUNNING
+        is_reset = action == C.RESET_ACTION
+        new = jax.lax.cond(
+            running & ~is_reset,
+            lambda s: self._act(s, action, params),
+            lambda s: s,
+            state,
+        )
+        reset_out = jnp.where(running & is_reset, task.RESET, new.outcome)
+        return new.replace(outcome=reset_out.astype(jnp.int32))
+
+
+@partial(jax.jit, static_argnums=0)
+def rollout(env: StandupEnv, key, actions, params):
+    """Play one action sequence [T] from reset; returns the stacked states."""
+    state = env.reset(key, params)
+
+    def body(s, a):
+        s = env.step(s, a, params)
+        return s, (s.obs, s.outcome, s.data.qpos[2], s.periods)
+
+    return jax.lax.scan(body, state, actions)
+
+
+def batch_rollout(env: StandupEnv, keys, actions, params, batched_params=False):
+    """vmap of `rollout` over robots: keys [B, 2], actions [B, T]. With
+    `batched_params`, every leaf of params has a leading batch axis (faults or
+    perturbations per robot); otherwise one params serves the whole batch."""
+    axes = 0 if batched_params else None
+    return jax.vmap(lambda k, a, p: rollout(env, k, a, p), in_axes=(0, 0, axes))(
+        keys, actions, params
+    )
+
+
+def numpy_data(mj_model: mujoco.MjModel, d: mjx.Data) -> mujoco.MjData:
+    """An MjData holding an MJX state (for rendering and comparisons)."""
+    out = mujoco.MjData(mj_model)
+    out.qpos[:] = np.asarray(d.qpos)
+    out.qvel[:] = np.asarray(d.qvel)
+    mujoco.mj_forward(mj_model, out)
+    return out
