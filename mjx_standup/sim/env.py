@@ -95,7 +95,8 @@ class StandupEnv:
         )
 
     def _flags(self, d, peak):
-        c = d._impl.contact if not hasattr(d, "contact") else d.contact
+        impl = getattr(d, "_impl", None)
+        c = impl.contact if impl is not None and hasattr(impl, "contact") else d.contact
         xmat = d.xmat[self.spec.torso_body]
         return task.flags(
             jnp,

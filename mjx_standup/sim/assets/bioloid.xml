@@ -40,8 +40,12 @@
     </default>
   </default>
 
+  <visual>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
+  </visual>
+
   <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.8" rgb2="0.7 0.7 0.68"
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.9 0.9 0.88" rgb2="0.78 0.78 0.76"
              width="256" height="256"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.05"/>
   </asset>
@@ -50,7 +54,7 @@
     <light pos="0 -0.6 1.2" dir="0 0.4 -1" diffuse="0.9 0.9 0.9"/>
     <geom name="floor" type="plane" size="2 2 0.05" material="grid" contype="0"
           conaffinity="1" friction="0.9 0.005 0.0001"/>
-    <camera name="side" pos="0.1 -0.9 0.25" xyaxes="1 0 0 0 0.25 1" mode="fixed"/>
+    <camera name="side" pos="0.05 -0.75 0.28" xyaxes="1 0 0 0 0.3 1" mode="fixed"/>
 
     <!-- Supine start: rotated -90 deg about y (body x up, head towards -x);
          the back of the chest box lies on the floor. sim/base.py sets the pose. -->

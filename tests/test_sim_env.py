@@ -1,0 +1,93 @@
+"""The MJX environment: one compiled batch of robots with different faults, checked
+against the MuJoCo C twin and against what each fault must change."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_standup.sim import constants as C
+from mjx_standup.sim import task
+from mjx_standup.sim.actions import encode
+from mjx_standup.sim.cpu import CpuStandup
+from mjx_standup.sim.env import EnvParams, StandupEnv, batch_rollout
+from mjx_standup.sim.faults import parse_fault
+
+SIT = encode((0, 1, 0, 1, 0, 0))
+KNEE = encode((0, 0, 0, 0, 1, 0))
+ANKLE = encode((0, 0, 0, 0, 0, 1))
+FAULTS = [
+    "none",
+    "actuator:left_ankle_swing",
+    "partial:both_knees:0.5",
+    "none",
+    "action:394",
+]
+ACTIONS = [
+    [SIT, SIT, KNEE, ANKLE, ANKLE],
+    [SIT, SIT, KNEE, ANKLE, ANKLE],
+    [SIT, SIT, KNEE, ANKLE, ANKLE],
+    [SIT, C.RESET_ACTION, KNEE, ANKLE, ANKLE],
+    [SIT, SIT, KNEE, ANKLE, ANKLE],
+]
+
+
+@pytest.fixture(scope="module")
+def batch():
+    env = StandupEnv()
+    params = [EnvParams.default(parse_fault(f)) for f in FAULTS]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
+    keys = jax.random.split(jax.random.PRNGKey(0), len(FAULTS))
+    final, (obs, outcome, height, periods) = batch_rollout(
+        env, keys, jnp.asarray(ACTIONS, jnp.int32), stacked, batched_params=True
+    )
+    return env, np.asarray(obs), np.asarray(outcome), np.asarray(height), final
+
+
+def joint(obs, name):
+    return obs[..., 7 + C.JOINTS.index(name)]
+
+
+def test_mjx_matches_mujoco_c_step_by_step(batch):
+    env, obs, outcome, height, _ = batch
+    cpu = CpuStandup()
+    for t, a in enumerate(ACTIONS[0]):
+        cpu.step(a)
+        # Same rules, same settling; the engines differ only in contact details.
+        assert height[0, t] == pytest.approx(cpu.data.qpos[2], abs=4e-3), t
+        np.testing.assert_allclose(obs[0, t, 7:], cpu.obs()[7:], atol=math.radians(3))
+    assert (outcome[0] == task.RUNNING).all()
+
+
+def test_observation_is_25_wide_with_positive_q0(batch):
+    _, obs, *_ = batch
+    assert obs.shape == (5, 5, 25) and (obs[..., 3] >= 0).all()
+
+
+def test_disabled_left_ankle_stays_at_zero(batch):
+    _, obs, *_ = batch
+    assert abs(joint(obs[1, -1], "left_ankle_swing_joint")) < math.radians(3)
+    assert joint(obs[1, -1], "right_ankle_swing_joint") > math.radians(50)
+    assert joint(obs[0, -1], "left_ankle_swing_joint") > math.radians(50)
+
+
+def test_partial_knees_reach_half_the_step(batch):
+    _, obs, *_ = batch
+    full = joint(obs[0, 2], "right_knee_joint")
+    half = joint(obs[2, 2], "right_knee_joint")
+    assert full == pytest.approx(math.radians(30), abs=math.radians(4))
+    assert half == pytest.approx(math.radians(15), abs=math.radians(4))
+
+
+def test_reset_action_ends_and_freezes_the_episode(batch):
+    _, obs, outcome, height, final = batch
+    assert outcome[3].tolist() == [task.RUNNING] + [task.RESET] * 4
+    np.testing.assert_array_equal(obs[3, 1], obs[3, 4])
+    assert int(final.steps[3]) == 1
+
+
+def test_faulty_action_collides(batch):
+    _, obs, outcome, *_ = batch
+    assert outcome[4].tolist() == [task.COLLIDED] * 5
