@@ -71,7 +71,8 @@ def rollout(vectors, seed=None, friction=1.0, model=None, spec=None):
         for i in range(data.ncon):
             c = data.contact[i]
             if spec.head_geom in (c.geom1, c.geom2) and spec.floor_geom in (
-                c.geom1, c.geom2
+                c.geom1,
+                c.geom2,
             ):
                 head_hit = True
         heights.append(float(data.qpos[2]))
@@ -112,8 +113,9 @@ def cem(length, iters, pop, elite, init=None, seed=0, robust=2, log=print):
             u = rng.random((pop, length, 6, 1))
             samples = (u > np.cumsum(probs, axis=-1)[None]).sum(-1) - 1
             samples = np.clip(samples, -1, 1)
-            seeds = [(None, 1.0)] + [(int(rng.integers(1 << 30)), f)
-                                     for f in rng.uniform(0.8, 1.2, robust)]
+            seeds = [(None, 1.0)] + [
+                (int(rng.integers(1 << 30)), f) for f in rng.uniform(0.8, 1.2, robust)
+            ]
             scores = np.array(pool.map(_eval, [(s, seeds) for s in samples]))
             order = np.argsort(-scores)
             top = samples[order[:elite]]
@@ -123,8 +125,10 @@ def cem(length, iters, pop, elite, init=None, seed=0, robust=2, log=print):
             probs = 0.7 * onehot + 0.3 * probs
             probs = np.maximum(probs, 0.02)
             probs /= probs.sum(-1, keepdims=True)
-            log(f"iter {it:2d} best {scores[order[0]]:.3f} mean-elite "
-                f"{scores[order[:elite]].mean():.3f} overall {best[0]:.3f}")
+            log(
+                f"iter {it:2d} best {scores[order[0]]:.3f} mean-elite "
+                f"{scores[order[:elite]].mean():.3f} overall {best[0]:.3f}"
+            )
     return best
 
 
@@ -151,9 +155,15 @@ def main(argv=None):
     ids = [int(encode(v)) for v in vecs]
     _init()
     final = rollout(vecs)
-    out = {"score": score, "actions": ids, "final_height": final[1],
-           "final_upright": final[2], "heights": final[3],
-           "seconds": time.time() - t0, "args": vars(args)}
+    out = {
+        "score": score,
+        "actions": ids,
+        "final_height": final[1],
+        "final_upright": final[2],
+        "heights": final[3],
+        "seconds": time.time() - t0,
+        "args": vars(args),
+    }
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
     print(json.dumps(out))

@@ -14,6 +14,7 @@ from mjx_standup.sim.actions import encode
 from mjx_standup.sim.cpu import CpuStandup
 from mjx_standup.sim.env import EnvParams, StandupEnv, batch_rollout
 from mjx_standup.sim.faults import parse_fault
+from mjx_standup.sim.scripted import SCRIPTED
 
 SIT = encode((0, 1, 0, 1, 0, 0))
 KNEE = encode((0, 0, 0, 0, 1, 0))
@@ -25,21 +26,29 @@ FAULTS = [
     "none",
     "action:394",
 ]
-ACTIONS = [
+SHORT = [
     [SIT, SIT, KNEE, ANKLE, ANKLE],
     [SIT, SIT, KNEE, ANKLE, ANKLE],
     [SIT, SIT, KNEE, ANKLE, ANKLE],
     [SIT, C.RESET_ACTION, KNEE, ANKLE, ANKLE],
     [SIT, SIT, KNEE, ANKLE, ANKLE],
 ]
+T = len(SCRIPTED)
+# One compiled batch serves every test: the fault robots play SHORT and then stand
+# still (null actions); the last robot plays the scripted stand-up, unperturbed.
+# (Under perturbations it is not reliable yet: sweeps/standup_reliability.py.)
+ACTIONS = [row + [C.NULL_ACTION] * (T - len(row)) for row in SHORT]
+ACTIONS += [list(SCRIPTED)]
+STANDUP = len(SHORT)  # row of the stand-up
 
 
 @pytest.fixture(scope="module")
 def batch():
     env = StandupEnv()
     params = [EnvParams.default(parse_fault(f)) for f in FAULTS]
+    params += [EnvParams.default()]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
-    keys = jax.random.split(jax.random.PRNGKey(0), len(FAULTS))
+    keys = jax.random.split(jax.random.PRNGKey(0), len(ACTIONS))
     final, (obs, outcome, height, periods) = batch_rollout(
         env, keys, jnp.asarray(ACTIONS, jnp.int32), stacked, batched_params=True
     )
@@ -53,17 +62,17 @@ def joint(obs, name):
 def test_mjx_matches_mujoco_c_step_by_step(batch):
     env, obs, outcome, height, _ = batch
     cpu = CpuStandup()
-    for t, a in enumerate(ACTIONS[0]):
+    for t, a in enumerate(SHORT[0]):
         cpu.step(a)
         # Same rules, same settling; the engines differ only in contact details.
         assert height[0, t] == pytest.approx(cpu.data.qpos[2], abs=4e-3), t
         np.testing.assert_allclose(obs[0, t, 7:], cpu.obs()[7:], atol=math.radians(3))
-    assert (outcome[0] == task.RUNNING).all()
+    assert (outcome[0, : len(SHORT[0])] == task.RUNNING).all()
 
 
 def test_observation_is_25_wide_with_positive_q0(batch):
     _, obs, *_ = batch
-    assert obs.shape == (5, 5, 25) and (obs[..., 3] >= 0).all()
+    assert obs.shape == (len(ACTIONS), T, 25) and (obs[..., 3] >= 0).all()
 
 
 def test_disabled_left_ankle_stays_at_zero(batch):
@@ -83,11 +92,30 @@ def test_partial_knees_reach_half_the_step(batch):
 
 def test_reset_action_ends_and_freezes_the_episode(batch):
     _, obs, outcome, height, final = batch
-    assert outcome[3].tolist() == [task.RUNNING] + [task.RESET] * 4
-    np.testing.assert_array_equal(obs[3, 1], obs[3, 4])
+    assert outcome[3].tolist() == [task.RUNNING] + [task.RESET] * (T - 1)
+    np.testing.assert_array_equal(obs[3, 1], obs[3, -1])
     assert int(final.steps[3]) == 1
 
 
 def test_faulty_action_collides(batch):
     _, obs, outcome, *_ = batch
-    assert outcome[4].tolist() == [task.COLLIDED] * 5
+    assert outcome[4].tolist() == [task.COLLIDED] * T
+
+
+def test_scripted_standup_reaches_the_goal_in_mjx(batch):
+    env, obs, outcome, height, final = batch
+    assert outcome[STANDUP, -1] == task.GOAL, outcome[STANDUP].tolist()
+    # Nothing terminal happened on the way.
+    assert (outcome[STANDUP, :-1] == task.RUNNING).all(), outcome[STANDUP].tolist()
+    stand = height[STANDUP, -1]
+    assert stand > task.GOAL_HEIGHT * env.spec.standing_height
+
+
+def test_scripted_standup_tracks_mujoco_c(batch):
+    """Same sequence in plain MuJoCo C: goal too, and heights agree step by step."""
+    _, _, _, height, _ = batch
+    cpu = CpuStandup()
+    for t, a in enumerate(SCRIPTED):
+        out = cpu.step(a)
+        assert height[STANDUP, t] == pytest.approx(cpu.data.qpos[2], abs=0.02), t
+    assert out == task.GOAL

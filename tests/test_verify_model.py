@@ -141,7 +141,8 @@ def test_repair_invariants_on_random_models(seed):
     assert np.array_equal(res.weights > 0, w > 0)  # the support is kept
     # The reported x(init) is what an independent check of the repaired DTMC gives.
     check = reach(model.dtmc(res.weights), model.mask(["fallen", "collided", "far"]))[0]
-    assert abs(check.at(model.init) - res.after) <= 1e-8
+    # Both numbers are certified: the check to its bound, the repair to 1e-9.
+    assert abs(check.at(model.init) - res.after) <= check.bound + 1e-9
     # No policy does better than the optimal bound's failure probability... and the
     # repaired policy's failure (never reaching goal safely) is at least that.
     opt = optimal_bound(model)

@@ -13,6 +13,7 @@ Once an episode has an outcome, further steps leave the state unchanged.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from functools import partial
 
 import jax
@@ -44,6 +45,15 @@ class EnvParams:
             joint_noise=jnp.float32(joint_noise),
             friction_scale=jnp.float32(friction),
         )
+
+
+def _full_precision(fn):
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision("highest"):
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 @jax.tree_util.register_dataclass
@@ -124,6 +134,10 @@ class StandupEnv:
         return target * fault.enabled  # a dead servo holds its zero position
 
     # ------------------------------------------------------------------ api
+    # Every matmul at full float32 precision: on GPUs, JAX's default (TF32 on
+    # Ampere and Hopper) made the MJX stand-up diverge from MuJoCo C at the flip
+    # (steps 9-10) and fall back, while it reached the goal on the CPU.
+    @_full_precision
     def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
         k_noise, k_state = jax.random.split(key)
         noise = jax.random.uniform(k_noise, (18,), minval=-1.0, maxval=1.0)
@@ -185,6 +199,7 @@ class StandupEnv:
             key=key,
         )
 
+    @_full_precision
     def step(self, state: EnvState, action, params: EnvParams) -> EnvState:
         """One action (id 0..729) for one robot; a finished episode is unchanged."""
         action = jnp.asarray(action, jnp.int32)

@@ -1,28 +1,31 @@
 """The scripted stand-up sequence for this MJCF, in the paper's action vocabulary.
 
-STATUS: not yet a stand-up. The sequence below is the best found so far (by hand,
-with sweeps/explore_standup.py, and by the search in sweeps/design_standup.py): it
-sits the robot up on its arms (shoulder_lateral +90°, hip_swing +90°), draws the
-feet in (knee +90°) and pushes the torso forward with the arms into a deep squat
-(hip 143°, knee 147°, torso 20° from upright, torso origin at 0.15 m). From there
-every tried continuation falls back: the centre of mass stays 8 cm behind the feet
-(the soles reach only 5 cm either side of the ankle) while the hip and knee are at
-their limits. See the sim issue's note for what was measured.
+Fourteen coupled 30° steps (REFERENCE.md "Actions") stand the unperturbed robot up
+from the supine T-pose to the goal in MuJoCo C and in MJX (tests/test_sim_env.py).
+It was derived from the reference's 13-step sequence, whose steps 4-8 it keeps
+verbatim (the paper's fault actions 579 and 337 are among them); the knee sign is
+flipped because our knees flex forward, and the rise is re-made for this model with
+sweeps/explore_standup.py and the searches in sweeps/design_standup.py. The phases:
+
+- 1-3 (475 ×3): shoulder_lateral +90° presses the arms into the floor while the hips
+  and knees flex 90°: the robot sits up on its hands.
+- 4-8 (579, 337 ×3, 581): the paper's steps 4-8. Hip extension lifts the seat: a
+  bridge on hands and feet, feet flat (ankle +60°).
+- 9-10 (654, 623): knees flex deeper while the hips and arms throw the torso
+  forward, over the feet: the robot flips into a squat on its feet alone.
+- 11 (77): hips and elbows flex, knees and ankles extend: it rises.
+- 12-14 (45, 253, 37): legs straighten and the arms come back to the T-pose.
+
+STATUS: reliable only unperturbed. Steps 9-10 are a dynamic move; with ±2° initial
+joint noise and friction ±20 % it reaches the goal in about a third of the
+rollouts (sweeps/standup_reliability.py measures this; see the sim issue's note for
+why and the numbers). The goal rule itself (sim/task.py) is not loosened.
 """
 
 from __future__ import annotations
 
-from mjx_standup.sim.actions import encode
+from mjx_standup.sim.actions import decode
 
+SCRIPTED = (475, 475, 475, 579, 337, 337, 337, 581, 654, 623, 77, 45, 253, 37)
 # (shoulder_swing, shoulder_lateral, elbow, hip_swing, knee, ankle_swing) per step.
-SCRIPTED_VECTORS = (
-    (0, 1, 0, 1, 0, 0),  # 1-3: arms press into the floor, hips flex: sit up on the arms
-    (0, 1, 0, 1, 0, 0),
-    (0, 1, 0, 1, 0, 0),
-    (0, 0, 0, 0, 1, 0),  # 4-6: knees flex, feet slide towards the seat
-    (0, 0, 0, 0, 1, 0),
-    (0, 0, 0, 0, 1, 0),
-    (1, 0, 0, 1, 1, 0),  # 7-8: arms push the torso forward into a deep squat
-    (1, 0, 0, 1, 1, 0),
-)
-SCRIPTED = tuple(int(encode(v)) for v in SCRIPTED_VECTORS)
+SCRIPTED_VECTORS = tuple(tuple(int(u) for u in decode(a)) for a in SCRIPTED)

@@ -38,6 +38,7 @@ from mjx_standup.verify.dtmc import UNSAFE_LABELS, Dtmc
 
 DEFAULT_EPSILON = 1e-6
 METHODS = ("auto", "krylov", "direct", "interval")
+QUICK_SWEEPS = 256  # interval-iteration sweeps "auto" tries before a Krylov solve
 
 
 @dataclass(frozen=True)
@@ -279,7 +280,8 @@ def reach(
     """P(F target) for each target mask in `targets` ([K, S] bool, or one [S]).
 
     All K problems are solved in one batched, jitted call. `method`: "auto"
-    (Krylov candidate, SuperLU fallback for any problem it fails to certify),
+    (QUICK_SWEEPS of interval iteration; where that is not yet tight, a Krylov
+    candidate, and SuperLU for any problem Krylov fails to certify),
     "krylov", "direct" or "interval" (interval iteration from 0 and 1 only).
     """
     if method not in METHODS:
@@ -302,10 +304,26 @@ def reach(
         x = np.zeros((k, op.n_pad))
         v = np.ones((k, op.n_pad))
         iters = np.zeros(k, np.int64)
-        if method in ("auto", "krylov"):
+        todo = np.ones(k, bool)
+        if method == "auto":
+            # A short interval iteration first: on chains that mix fast (or whose
+            # slowness is self-loops, which the Jacobi form removes) it is done
+            # within QUICK_SWEEPS and cheaper than a Krylov solve.
+            trivial_lo = yes.astype(float)
+            trivial_up = np.where(maybe, 1.0, trivial_lo)
+            lo_q, up_q, k_q = map(
+                np.array,
+                _refine_many(
+                    *args, maybe, yes, trivial_lo, trivial_up, epsilon, QUICK_SWEEPS
+                ),
+            )
+            iters = iters + k_q
+            todo = (up_q - lo_q).max(axis=1) > 2 * epsilon
+            used = ["krylov" if t else "interval" for t in todo]
+        if method == "krylov" or (method == "auto" and todo.any()):
             xk, vk = _krylov_many(*args, maybe, yes, x, v, 1e-13, krylov_maxiter)
             x, v = np.array(xk), np.array(vk)
-            used = ["krylov"] * k
+            used = ["krylov" if t else u for t, u in zip(todo, used)]
         elif method == "direct":
             for i, (no_i, yes_i) in enumerate(sets):
                 x[i, : op.n], v[i, : op.n] = _direct_candidate(
@@ -314,6 +332,10 @@ def reach(
         else:
             x[:] = np.nan  # no candidate: interval iteration from (0, 1)
         lo, up, ok = map(np.array, _certify_many(*args, maybe, yes, x, v))
+        if method == "auto":
+            # Both pairs are sound bounds, so their intersection is too.
+            lo, up = np.maximum(lo, lo_q), np.minimum(up, up_q)
+            ok = ok | ~todo
         gap = (up - lo).max(axis=1)
         if method == "auto" and (gap > 2 * epsilon).any():
             # Where the Krylov candidate is not tight enough, try SuperLU.

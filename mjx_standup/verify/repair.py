@@ -38,6 +38,7 @@ import numpy as np
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel
 from mjx_standup.verify.reach import (
     DEFAULT_EPSILON,
+    QUICK_SWEEPS,
     _bucket,
     certify,
     krylov_candidate,
@@ -98,12 +99,36 @@ def _pad_model(model: ChoiceModel) -> _Padded:
 
 
 def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
+    """Certified x for policy weights w, as `reach(method="auto")` does it: a short
+    interval iteration from (0, 1), and only where that is not tight enough the
+    warm-started Krylov candidate, its certificate and the refinement."""
     rows, vals = pm.cs[pm.ec], w[pm.ec] * pm.ep
-    x, v = krylov_candidate(
-        rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, krylov_maxiter
+    yesf = yes.astype(x0.dtype)
+    lo, up, _ = refine(
+        rows,
+        pm.en,
+        vals,
+        maybe,
+        yes,
+        yesf,
+        jnp.where(maybe, 1.0, yesf),
+        epsilon,
+        QUICK_SWEEPS,
     )
-    lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
-    lo, up, _ = refine(rows, pm.en, vals, maybe, yes, lo, up, epsilon, max_iter)
+
+    def krylov(args):
+        lo_q, up_q, _ = args
+        x, v = krylov_candidate(
+            rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, krylov_maxiter
+        )
+        lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
+        lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
+        lo, up, _ = refine(rows, pm.en, vals, maybe, yes, lo, up, epsilon, max_iter)
+        return lo, up, v
+
+    lo, up, v = jax.lax.cond(
+        jnp.max(up - lo) > 2 * epsilon, krylov, lambda a: a, (lo, up, v0)
+    )
     return (lo + up) / 2, up, v
 
 

@@ -1,0 +1,160 @@
+"""Benchmark batched stand-up rollouts: MJX (jit + vmap) against MuJoCo C
+(`mujoco.batch` on all cores), same model, same action semantics, same machine.
+
+Each robot plays the scripted sequence from the supine start; an action sets
+targets and then simulates 50 ms control periods until the robot is stationary
+(at most 20). Reported per batch size:
+- action steps/s: robots x actions / wall time;
+- physics steps/s: useful mj_steps (periods each robot needed x substeps) / time;
+  MJX also computes steps for robots that have already settled (a vmapped
+  while_loop runs until the slowest robot settles): `mjx_computed_steps_s`.
+
+    python -m sweeps.bench_sim --batch 1,16,128 [--backends mjx,mujoco] [--out F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from mjx_standup.sim import constants as C
+from mjx_standup.sim.actions import decode
+from mjx_standup.sim.scripted import SCRIPTED
+
+
+def bench_mjx(batch: int, actions):
+    from mjx_standup.sim.env import EnvParams, StandupEnv
+
+    env = StandupEnv()
+    params = EnvParams.default()
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    acts = [jnp.full(batch, a, jnp.int32) for a in actions]
+    t0 = time.perf_counter()
+    state = reset(keys, params)
+    state = step(state, acts[0], params)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    state = reset(keys, params)
+    jax.block_until_ready(state)
+    useful = computed = 0
+    t0 = time.perf_counter()
+    for a in acts:
+        state = step(state, a, params)
+        periods = np.asarray(state.periods)  # syncs: the next action needs it anyway
+        useful += int(periods.sum()) * env.substeps
+        computed += int(periods.max()) * env.substeps * batch
+    seconds = time.perf_counter() - t0
+    return dict(
+        compile_s=compile_s,
+        seconds=seconds,
+        useful=useful,
+        computed=computed,
+        height=float(np.asarray(state.data.qpos[:, 2]).mean()),
+    )
+
+
+def bench_mujoco(batch: int, actions, nthread: int):
+    from mjx_standup.sim.base import load_model, robot_spec
+
+    model = load_model()
+    spec = robot_spec(model)
+    sim = mujoco.batch.Batch(model, nsim=batch, nthread=nthread)
+    qpos, ctrl = sim.bind("qpos"), sim.bind("ctrl")
+    com = sim.bind("subtree_com")
+    qpos[:] = model.qpos0
+    sim.forward()
+    sub = int(round(C.CONTROL_PERIOD_S / model.opt.timestep))
+    useful = 0
+
+    def raw():
+        return np.concatenate(
+            [com[:, spec.torso_body], qpos[:, 3:7], qpos[:, spec.qpos_adr]], axis=1
+        )
+
+    t0 = time.perf_counter()
+    for a in actions:
+        vec = decode(a).astype(float)
+        q = qpos[:, spec.qpos_adr].copy()
+        target = q.copy()
+        for g in range(6):
+            for j in spec.group_joint[g]:
+                target[:, j] = q[:, j] + C.STEP_RAD * vec[g]
+        target[:, spec.held_joint] = 0.0
+        ctrl[:, spec.actuator] = np.clip(target, spec.lo, spec.hi)
+        moving = np.ones(batch, bool)
+        prev = raw()
+        for _ in range(C.MAX_PERIODS):
+            ids = np.flatnonzero(moving)
+            if ids.size == 0:
+                break
+            sim.step(ids=ids, nstep=sub)
+            useful += ids.size * sub
+            now = raw()
+            moving[ids] = (
+                np.max(np.abs(now[ids] - prev[ids]), axis=1) >= C.STATIONARY_TOL
+            )
+            prev = now
+    seconds = time.perf_counter() - t0
+    return dict(seconds=seconds, useful=useful, height=float(qpos[:, 2].mean()))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", default="1,16,128")
+    ap.add_argument("--backends", default="mjx,mujoco")
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    actions = list(SCRIPTED)
+    rows = []
+    info = dict(
+        date=time.strftime("%Y-%m-%d"),
+        machine=platform.node(),
+        cpus=os.cpu_count(),
+        device=str(jax.devices()[0]),
+        jax=jax.__version__,
+        mujoco=mujoco.__version__,
+        actions=len(actions),
+    )
+    for b in (int(x) for x in args.batch.split(",")):
+        row = dict(batch=b)
+        if "mjx" in args.backends:
+            r = bench_mjx(b, actions)
+            row.update(
+                mjx_compile_s=r["compile_s"],
+                mjx_s=r["seconds"],
+                mjx_action_steps_s=b * len(actions) / r["seconds"],
+                mjx_physics_steps_s=r["useful"] / r["seconds"],
+                mjx_computed_steps_s=r["computed"] / r["seconds"],
+                mjx_height=r["height"],
+            )
+        if "mujoco" in args.backends:
+            r = bench_mujoco(b, actions, args.threads)
+            row.update(
+                c_s=r["seconds"],
+                c_action_steps_s=b * len(actions) / r["seconds"],
+                c_physics_steps_s=r["useful"] / r["seconds"],
+                c_height=r["height"],
+            )
+        if "mjx_s" in row and "c_s" in row:
+            row["mjx_over_c"] = row["mjx_physics_steps_s"] / row["c_physics_steps_s"]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(dict(info, rows=rows), f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
