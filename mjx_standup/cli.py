@@ -343,4 +343,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the canonical module's main, so that `python -m mjx_standup.cli` and the
+    # console script share one UserError class with the subcommand modules.
+    from mjx_standup.cli import main as _main
+
+    sys.exit(_main())

@@ -10,6 +10,7 @@ or EGL on a GPU machine with MUJOCO_GL=egl).
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 
@@ -135,13 +136,19 @@ def cmd_scripted(args) -> int:
     if args.render and not os.environ.get("DISPLAY"):
         # The GL platform is chosen when mujoco is first imported.
         os.environ.setdefault("MUJOCO_GL", "osmesa")
+    from mjx_standup.cli import UserError
     from mjx_standup.sim.actions import describe
 
     actions = _parse_actions(args.actions)
     fault = _fault(args.fault)
     t0 = time.perf_counter()
     run = run_mjx if args.backend == "mjx" else run_mujoco
-    steps, frames, model = run(actions, fault, args.noise, args.friction, args.seed)
+    if not args.noise >= 0 or not args.friction > 0:
+        raise UserError(
+            f"--noise must be ≥ 0 and --friction > 0, got {args.noise}, {args.friction}"
+        )
+    noise = math.radians(args.noise)
+    steps, frames, model = run(actions, fault, noise, args.friction, args.seed)
     seconds = time.perf_counter() - t0
     final = steps[-1]["outcome"] if steps else 0
     result = {
@@ -183,7 +190,7 @@ def add_commands(sub) -> None:
         "--noise",
         type=float,
         default=0.0,
-        help="initial joint noise half-width, rad (default 0)",
+        help="initial joint noise half-width, degrees (default 0)",
     )
     s.add_argument("--friction", type=float, default=1.0, help="friction scale")
     s.add_argument("--seed", type=int, default=0)

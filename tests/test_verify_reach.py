@@ -8,7 +8,7 @@ import scipy.sparse.linalg as spla
 
 from mjx_standup.verify.dtmc import Dtmc
 from mjx_standup.verify.explicit import load_dtmc
-from mjx_standup.verify.reach import prob01, reach, reach_labels
+from mjx_standup.verify.reach import QUICK_SWEEPS, prob01, reach, reach_labels
 
 
 def test_knuth_yao_die_is_one_sixth_per_face(storm_files):
@@ -39,6 +39,22 @@ def test_gamblers_ruin_2000_is_one_half(method):
     assert res.certified
     assert np.all(res.lower <= exact + 1e-12) and np.all(exact <= res.upper + 1e-12)
     assert abs(res.at(n // 2) - 0.5) <= res.bound <= 1e-6
+
+
+def test_auto_picks_interval_iteration_only_where_it_converges_quickly():
+    # Gambler's ruin of 2000 needs ~N² interval sweeps: auto must go on to a
+    # linear solve (Krylov, here SuperLU after Krylov is not tight enough).
+    slow = gamblers_ruin(2000)
+    res = reach(slow, slow.mask("win"))[0]
+    assert res.method in ("krylov", "direct") and res.certified
+    # A biased walk of 20 states converges in far fewer than QUICK_SWEEPS.
+    n, p = 20, 0.3
+    fast = gamblers_ruin(n, p)
+    res = reach(fast, fast.mask("win"))[0]
+    r = (1 - p) / p
+    exact = (1 - r ** np.arange(n + 1)) / (1 - r**n)
+    assert res.method == "interval" and res.iterations <= QUICK_SWEEPS
+    assert np.max(np.abs(res.values - exact)) <= res.bound <= 1e-6
 
 
 def test_biased_gamblers_ruin_matches_closed_form():

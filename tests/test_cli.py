@@ -1,0 +1,106 @@
+"""The command line as users meet it: real output, and one clear line with exit
+status 2 (no traceback) for bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mjx_standup.sim.scripted import SCRIPTED
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXAMPLES = os.path.join(ROOT, "examples")
+
+
+def cli(*args, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, **(env or {})},
+        timeout=600,
+    )
+
+
+def assert_one_line_error(proc, *words):
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mjx-standup: error:"), lines
+    assert "Traceback" not in proc.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_check_json_matches_storm():
+    stormpy = pytest.importorskip("stormpy")
+    tra, lab = (os.path.join(EXAMPLES, f"pipe300.{e}") for e in ("tra", "lab"))
+    proc = cli("check", tra, lab, "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["init"] == 0 and out["bound"] <= 1e-6
+    model = stormpy.build_model_from_explicit(tra, lab)
+    for label in ("fallen", "collided", "far", "goal"):
+        prop = stormpy.parse_properties(f'P=? [F "{label}"]')[0]
+        theirs = stormpy.model_checking(model, prop).get_value(model.initial_states[0])
+        assert abs(out["reach"][label] - theirs) <= out["bound"] + 1e-6, label
+    prop = stormpy.parse_properties('P=? [F ("fallen" | "collided" | "far")]')[0]
+    theirs = stormpy.model_checking(model, prop).get_value(model.initial_states[0])
+    assert abs(out["total"] - theirs) <= out["bound"] + 1e-6
+
+
+def test_check_refuses_an_mdp_file_with_one_line(tmp_path):
+    bad = tmp_path / "m.tra"
+    bad.write_text("mdp\n0 0 1 1.0\n1 0 1 1.0\n")
+    lab = os.path.join(EXAMPLES, "pipe300.lab")
+    assert_one_line_error(cli("check", str(bad), lab), "m.tra:1", "not a DTMC")
+
+
+def test_check_names_a_missing_file():
+    assert_one_line_error(cli("check", "no/such.tra", "no/such.lab"), "no/such.tra")
+
+
+def test_scripted_json_on_mujoco_reaches_the_goal():
+    proc = cli("scripted", "--backend", "mujoco", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["outcome"] == "goal" and out["steps"] == len(SCRIPTED)
+    assert out["actions"] == list(SCRIPTED)
+    assert len(out["com_height"]) == len(SCRIPTED)
+    # Standing: the centre of mass ends well above where it started, supine.
+    assert out["com_height"][-1] > 0.15 > out["com_height"][0]
+
+
+def test_scripted_render_writes_a_filmstrip(tmp_path):
+    png = tmp_path / "strip.png"
+    proc = cli(
+        "scripted", "--backend", "mujoco", "--actions", "475,475", "--render", str(png)
+    )
+    assert proc.returncode == 0, proc.stderr
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)
+    # Start state plus one frame per step, side by side, 240 x 200 each.
+    assert img.shape[:2] == (200, 3 * 240)
+    frames = np.split(img[..., :3], 3, axis=1)
+    # The robot moved: consecutive frames differ, and none is a blank image.
+    assert all(f.std() > 0.01 for f in frames)
+    assert np.abs(frames[0] - frames[2]).mean() > 1e-3
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--fault", "actuator:left_elbw"], ["left_elbw"]),
+        (["--fault", "sideways:left_knee"], ["sideways"]),
+        (["--actions", "475,800"], ["800"]),
+        (["--actions", "abc"], ["abc"]),
+        (["--noise", "-1"], ["--noise"]),
+    ],
+)
+def test_scripted_bad_input_is_one_line(args, words):
+    proc = cli("scripted", "--backend", "mujoco", *args)
+    assert_one_line_error(proc, *words)
