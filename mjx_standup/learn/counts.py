@@ -1,0 +1,171 @@
+"""Observation counts M(s, a, s') in bounded memory: a sorted table of unique keys.
+
+The paper's M is an S × A × S array (17,618 × 730 × 17,618 at paper scale: far too
+big, and almost all zeros). We keep only the observed triples, as a fixed-capacity
+table sorted by (s·A + a, s'): `key_sa` [C] int32, `key_next` [C] int32 and `n` [C]
+float32, with `size` used rows. Memory is 12 bytes a row, stated by the capacity
+(`Counts.nbytes`): 2^22 rows = 48 MiB hold every transition a paper-scale run sees.
+
+Adding a batch of transitions is one jitted merge: concatenate, sort by the two keys,
+sum equal keys (`segment_sum`), keep the first C unique keys. Triples that do not fit
+are never dropped silently: their number of observations is added to `overflow`, which
+every report shows. The same merge joins tables from several batches or devices.
+
+`rescale` is the reference monitor's rule for runtime evidence: the counts of an
+(s, a) whose total exceeds K = 1000 are scaled so that they sum to K.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+EMPTY = np.iinfo(np.int32).max  # key of an unused row: sorts last
+RESCALE_K = 1000.0
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Counts:
+    """Observed transitions, sorted by (key_sa, key_next); rows ≥ size are EMPTY."""
+
+    key_sa: jax.Array  # [C] int32, s * n_actions + a
+    key_next: jax.Array  # [C] int32, s'
+    n: jax.Array  # [C] float32, observations (float: rescaling makes them fractional)
+    size: jax.Array  # [] int32, used rows
+    overflow: jax.Array  # [] float32, observations that did not fit
+    n_actions: int = dataclasses.field(metadata=dict(static=True), default=730)
+
+    @property
+    def capacity(self) -> int:
+        return int(self.key_sa.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return 12 * self.capacity
+
+    @classmethod
+    def empty(cls, capacity: int, n_actions: int = 730) -> Counts:
+        if capacity < 1:
+            raise ValueError(f"capacity must be ≥ 1, got {capacity}")
+        return cls(
+            key_sa=jnp.full(capacity, EMPTY, jnp.int32),
+            key_next=jnp.full(capacity, EMPTY, jnp.int32),
+            n=jnp.zeros(capacity, jnp.float32),
+            size=jnp.int32(0),
+            overflow=jnp.float32(0),
+            n_actions=n_actions,
+        )
+
+    def arrays(self):
+        """(s, a, s_next, n) NumPy arrays of the used rows: the learn/ format that
+        verify.build_choice_model reads."""
+        k = int(self.size)
+        sa = np.asarray(self.key_sa[:k]).astype(np.int64)
+        return (
+            sa // self.n_actions,
+            sa % self.n_actions,
+            np.asarray(self.key_next[:k]).astype(np.int64),
+            np.asarray(self.n[:k]).astype(np.float64),
+        )
+
+
+def _merge(key_sa, key_next, n, capacity):
+    """Sort, sum equal keys, keep the first `capacity` unique ones (pure)."""
+    n = jnp.where(key_sa == EMPTY, 0.0, n)
+    order = jnp.lexsort((key_next, key_sa))
+    ks, kn, w = key_sa[order], key_next[order], n[order]
+    new = jnp.concatenate(
+        [jnp.ones(1, bool), (ks[1:] != ks[:-1]) | (kn[1:] != kn[:-1])]
+    )
+    seg = jnp.cumsum(new) - 1  # unique-key index of every entry
+    total = ks.shape[0]
+    sums = jax.ops.segment_sum(w, seg, num_segments=total, indices_are_sorted=True)
+    first = jnp.full(total, total, jnp.int32).at[seg].min(jnp.arange(total))
+    first = jnp.minimum(first, total - 1)
+    uks, ukn = ks[first], kn[first]
+    valid = (jnp.arange(total) <= seg[-1]) & (uks != EMPTY) & (sums > 0)
+    n_unique = jnp.sum(valid).astype(jnp.int32)
+    # Valid unique keys come first (EMPTY sorts last), so a prefix keeps them.
+    lost = jnp.sum(jnp.where(valid & (jnp.arange(total) >= capacity), sums, 0.0))
+    keep = valid[:capacity]
+    return (
+        jnp.where(keep, uks[:capacity], EMPTY),
+        jnp.where(keep, ukn[:capacity], EMPTY),
+        jnp.where(keep, sums[:capacity], 0.0),
+        jnp.minimum(n_unique, capacity),
+        lost,
+    )
+
+
+@partial(jax.jit, static_argnames=("n_actions",))
+def _add(counts_arrays, s, a, s_next, weight, n_actions):
+    key_sa, key_next, n, overflow = counts_arrays
+    capacity = key_sa.shape[0]
+    ok = weight > 0
+    ks = jnp.concatenate([key_sa, jnp.where(ok, s * n_actions + a, EMPTY)])
+    kn = jnp.concatenate([key_next, jnp.where(ok, s_next, EMPTY)])
+    w = jnp.concatenate([n, jnp.where(ok, weight, 0.0)])
+    ks, kn, w, size, lost = _merge(
+        ks.astype(jnp.int32), kn.astype(jnp.int32), w, capacity
+    )
+    return ks, kn, w, size, overflow + lost
+
+
+def add(counts: Counts, s, a, s_next, weight=None) -> Counts:
+    """Counts with a batch of transitions added ([B] each; weight 0 = padding)."""
+    s = jnp.asarray(s, jnp.int32).ravel()
+    a = jnp.asarray(a, jnp.int32).ravel()
+    s_next = jnp.asarray(s_next, jnp.int32).ravel()
+    weight = (
+        jnp.ones(s.shape, jnp.float32)
+        if weight is None
+        else jnp.asarray(weight, jnp.float32).ravel()
+    )
+    ks, kn, w, size, overflow = _add(
+        (counts.key_sa, counts.key_next, counts.n, counts.overflow),
+        s,
+        a,
+        s_next,
+        weight,
+        counts.n_actions,
+    )
+    return dataclasses.replace(
+        counts, key_sa=ks, key_next=kn, n=w, size=size, overflow=overflow
+    )
+
+
+def merge(a: Counts, b: Counts) -> Counts:
+    """One table holding both (capacity of `a`); what does not fit is overflow."""
+    if a.n_actions != b.n_actions:
+        raise ValueError("cannot merge counts over different action sets")
+    sa = b.key_sa // b.n_actions
+    out = add(
+        a,
+        sa,
+        b.key_sa % b.n_actions,
+        b.key_next,
+        jnp.where(b.key_sa == EMPTY, 0.0, b.n),
+    )
+    return dataclasses.replace(out, overflow=out.overflow + b.overflow)
+
+
+@jax.jit
+def _rescale(key_sa, n, k):
+    seg = (
+        jnp.cumsum(jnp.concatenate([jnp.ones(1, bool), key_sa[1:] != key_sa[:-1]])) - 1
+    )
+    total = jax.ops.segment_sum(
+        n, seg, num_segments=n.shape[0], indices_are_sorted=True
+    )
+    t = total[seg]
+    return jnp.where(t > k, n * (k / jnp.maximum(t, 1e-30)), n)
+
+
+def rescale(counts: Counts, k: float = RESCALE_K) -> Counts:
+    """Scale the counts of every (s, a) whose total exceeds k so they sum to k."""
+    return dataclasses.replace(counts, n=_rescale(counts.key_sa, counts.n, k))

@@ -1,0 +1,114 @@
+"""Discretizer and nearest-state mapper: raw 25-vector → state id, batched and jitted.
+
+Rules after REFERENCE.md "State-space generation": a raw observation is rounded to
+the nearest point of a uniform grid inside per-dimension bounds (50 cells per COM
+axis, 20 per quaternion component, 12 per joint angle), then mapped to the nearest
+stored state (exact Euclidean nearest neighbour, a blocked distance matmul on the
+device). Farther than `far_distance` (0.2) from every stored state → far; within
+`goal_distance` (0.5) of the goal state's vector → goal. Simulator outcomes override:
+fallen first, then collided; numerical blow-up (unstable) maps to far, since such a
+state is outside anything the model knows.
+
+The table is growable (STYLE: capacity + count, not a shape baked into functions):
+`StateTable.vectors` has a fixed capacity, `n` rows are used, and the four special
+states have explicit ids.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_standup.sim import task
+
+COM_CELLS, QUAT_CELLS, JOINT_CELLS = 50, 20, 12
+FAR_DISTANCE, GOAL_DISTANCE = 0.2, 0.5
+
+
+def default_cells(n_joints: int = 18) -> np.ndarray:
+    """[25] cells per dimension: COM xyz, quaternion, joints (the paper's grid)."""
+    return np.array([COM_CELLS] * 3 + [QUAT_CELLS] * 4 + [JOINT_CELLS] * n_joints)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    lo: jax.Array  # [D] float32, lower bounds
+    hi: jax.Array  # [D] float32, upper bounds
+    cells: jax.Array  # [D] float32, cells per dimension
+
+    def discretize(self, x):
+        """Nearest grid point of x [..., D] (clipped into the bounds)."""
+        width = (self.hi - self.lo) / self.cells
+        k = jnp.clip(jnp.round((x - self.lo) / width), 0, self.cells)
+        return self.lo + k * width
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StateTable:
+    vectors: jax.Array  # [C, D] float32, discretized state vectors; rows ≥ n unused
+    n: jax.Array  # [] int32, used rows (ordinary states and the special ones)
+    fallen: jax.Array  # [] int32, special ids
+    collided: jax.Array  # [] int32
+    far: jax.Array  # [] int32
+    goal: jax.Array  # [] int32
+    goal_vector: jax.Array  # [D] float32, the goal state's (discretized) vector
+    ordinary: jax.Array  # [C] bool, rows that the nearest-state search may return
+
+
+def nearest(table_vectors, usable, x, block: int = 4096):
+    """(index, distance) of the nearest usable row for each x [B, D]: exact, by
+    ‖x − y‖² = ‖x‖² + ‖y‖² − 2x·y over blocks of rows, full float32 precision."""
+    c = table_vectors.shape[0]
+    pad = (-c) % block
+    y = jnp.pad(table_vectors, ((0, pad), (0, 0)))
+    ok = jnp.pad(usable, (0, pad))
+    y = y.reshape(-1, block, y.shape[1])
+    ok = ok.reshape(-1, block)
+    xx = jnp.sum(x * x, axis=1)
+
+    def scan(carry, blk):
+        best_d, best_i, start = carry
+        yb, okb = blk
+        with jax.default_matmul_precision("highest"):
+            d2 = xx[:, None] + jnp.sum(yb * yb, axis=1)[None] - 2.0 * x @ yb.T
+        d2 = jnp.where(okb[None], d2, jnp.inf)
+        i = jnp.argmin(d2, axis=1)
+        d = jnp.take_along_axis(d2, i[:, None], axis=1)[:, 0]
+        better = d < best_d
+        return (
+            jnp.where(better, d, best_d),
+            jnp.where(better, start + i, best_i),
+            start + block,
+        ), None
+
+    init = (
+        jnp.full(x.shape[0], jnp.inf),
+        jnp.zeros(x.shape[0], jnp.int32),
+        jnp.int32(0),
+    )
+    (d2, idx, _), _ = jax.lax.scan(scan, init, (y, ok))
+    # Rounding can make a tiny distance negative; exact recomputation for the winner.
+    d = jnp.sqrt(jnp.sum((x - table_vectors[idx]) ** 2, axis=1))
+    return idx.astype(jnp.int32), d
+
+
+@jax.jit
+def map_states(table: StateTable, grid: Grid, raw, outcome=None):
+    """State ids [B] for raw observations [B, D] and simulator outcomes [B]."""
+    x = grid.discretize(raw)
+    usable = table.ordinary & (jnp.arange(table.vectors.shape[0]) < table.n)
+    idx, dist = nearest(table.vectors, usable, x)
+    to_goal = jnp.sqrt(jnp.sum((x - table.goal_vector) ** 2, axis=1))
+    sid = jnp.where(dist > FAR_DISTANCE, table.far, idx)
+    sid = jnp.where(to_goal < GOAL_DISTANCE, table.goal, sid)
+    if outcome is not None:
+        sid = jnp.where(outcome == task.UNSTABLE, table.far, sid)
+        sid = jnp.where(outcome == task.GOAL, table.goal, sid)
+        sid = jnp.where(outcome == task.COLLIDED, table.collided, sid)
+        sid = jnp.where(outcome == task.FALLEN, table.fallen, sid)
+    return sid.astype(jnp.int32)

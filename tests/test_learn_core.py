@@ -1,0 +1,207 @@
+"""learn/ building blocks against plain references: Q-updates against a NumPy loop
+and a closed-form Q*, ε-greedy statistics, counts against a dict (with overflow),
+the mapper against scipy's KD-tree."""
+
+from collections import Counter, defaultdict
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mjx_standup.learn import counts as M
+from mjx_standup.learn import mapper, qlearn
+from mjx_standup.sim import task
+
+# ----------------------------------------------------------------- Q-learning
+
+
+def numpy_update(q, s, a, r, s_next, done, alpha, gamma):
+    """The averaged rule, written as a loop."""
+    q = q.astype(np.float64).copy()
+    old = q.copy()
+    targets = defaultdict(list)
+    for i in range(len(s)):
+        t = r[i] + (0.0 if done[i] else gamma * old[s_next[i]].max())
+        targets[s[i], a[i]].append(t)
+    for (si, ai), ts in targets.items():
+        q[si, ai] = (1 - alpha) * old[si, ai] + alpha * np.mean(ts)
+    return q
+
+
+def test_batch_update_matches_the_numpy_loop_with_duplicates():
+    rng = np.random.default_rng(0)
+    n_s, n_a, b = 7, 5, 64  # many duplicate (s, a) pairs in one batch
+    q = rng.normal(size=(n_s, n_a)).astype(np.float32)
+    s, a = rng.integers(0, n_s, b), rng.integers(0, n_a, b)
+    s_next = rng.integers(0, n_s, b)
+    r = rng.normal(size=b).astype(np.float32)
+    done = rng.random(b) < 0.3
+    ours = qlearn.update(jnp.asarray(q), s, a, r, s_next, done, 0.5, 0.9)
+    ref = numpy_update(q, s, a, r, s_next, done, 0.5, 0.9)
+    np.testing.assert_allclose(np.asarray(ours), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_update_ignores_order_and_padding():
+    rng = np.random.default_rng(1)
+    q = jnp.asarray(rng.normal(size=(4, 3)), jnp.float32)
+    s, a, sn = np.array([0, 0, 1, 2]), np.array([1, 1, 2, 0]), np.array([1, 2, 3, 0])
+    r, done = np.array([1.0, -2.0, 0.5, 3.0], np.float32), np.zeros(4, bool)
+    one = qlearn.update(q, s, a, r, sn, done, 0.3, 0.9)
+    p = np.array([3, 1, 0, 2])
+    two = qlearn.update(q, s[p], a[p], r[p], sn[p], done[p], 0.3, 0.9)
+    np.testing.assert_allclose(np.asarray(one), np.asarray(two), rtol=1e-6)
+    valid = np.array([True, True, True, False])
+    padded = qlearn.update(q, s, a, r, sn, done, 0.3, 0.9, valid=valid)
+    np.testing.assert_array_equal(np.asarray(padded)[2], np.asarray(q)[2])
+
+
+def test_q_learning_converges_to_closed_form_q_star_on_a_chain():
+    """Deterministic chain 0..4, actions left/right, reward 1 on reaching 4
+    (terminal): Q*(s, right) = γ^(3−s), Q*(s, left) = γ·Q*(max(s−1, 0), right)."""
+    n, gamma = 5, 0.9
+    s = np.repeat(np.arange(n - 1), 2)
+    a = np.tile([0, 1], n - 1)
+    s_next = np.where(a == 1, s + 1, np.maximum(s - 1, 0))
+    r = (s_next == n - 1).astype(np.float32)
+    done = s_next == n - 1
+    q = qlearn.init(n, 2, value=0.0)
+    for _ in range(200):  # every (s, a) once per batch, α = 1: value iteration
+        q = qlearn.update(q, s, a, r, s_next, done, 1.0, gamma)
+    v = gamma ** np.arange(n - 2, -1, -1)  # Q*(s, right) for s = 0..3
+    np.testing.assert_allclose(np.asarray(q)[: n - 1, 1], v, rtol=1e-6)
+    left = gamma * v[np.maximum(np.arange(n - 1) - 1, 0)]
+    np.testing.assert_allclose(np.asarray(q)[: n - 1, 0], left, rtol=1e-6)
+
+
+def test_epsilon_greedy_statistics():
+    b, n_a, eps = 40_000, 6, 0.3
+    q_rows = jnp.tile(jnp.arange(n_a, dtype=jnp.float32), (b, 1))  # greedy: 5
+    allowed = jnp.ones((b, n_a), bool).at[:, 0].set(False)
+    acts = np.asarray(
+        qlearn.epsilon_greedy(jax.random.PRNGKey(0), q_rows, eps, allowed)
+    )
+    freq = np.bincount(acts, minlength=n_a) / b
+    assert freq[0] == 0  # never a forbidden action
+    # Greedy 1 − ε plus its share of exploration; the others ε / 5 each.
+    assert freq[5] == pytest.approx(1 - eps + eps / 5, abs=0.01)
+    np.testing.assert_allclose(freq[1:5], eps / 5, atol=0.01)
+
+
+def test_schedule_decays_to_its_floor():
+    p = qlearn.QParams.reference()
+    for _ in range(5000):
+        p = p.decayed()
+    assert 0.0999 * 0.999 <= float(p.alpha) <= 0.1 and float(p.gamma) == pytest.approx(
+        0.9
+    )
+    with pytest.raises(ValueError, match="unknown"):
+        qlearn.QParams.reference(lr=0.1)
+
+
+# ------------------------------------------------------------------- counts
+
+
+def random_transitions(rng, b, n_s=30, n_a=7):
+    return rng.integers(0, n_s, b), rng.integers(0, n_a, b), rng.integers(0, n_s, b)
+
+
+def test_counts_match_a_dict_over_batches():
+    rng = np.random.default_rng(2)
+    ref = Counter()
+    c = M.Counts.empty(4096, n_actions=7)
+    for _ in range(5):
+        s, a, sn = random_transitions(rng, 300)
+        ref.update(zip(s, a, sn))
+        c = M.add(c, s, a, sn)
+    s, a, sn, n = c.arrays()
+    assert dict(zip(zip(s, a, sn), n)) == {k: float(v) for k, v in ref.items()}
+    assert float(c.overflow) == 0 and int(c.size) == len(ref)
+    key = s * 7 + a
+    assert np.all(np.diff(key) >= 0)  # sorted by (s, a), then s'
+
+
+def test_counts_overflow_is_accounted_not_dropped():
+    rng = np.random.default_rng(3)
+    s, a, sn = random_transitions(rng, 500)
+    c = M.add(M.Counts.empty(64, n_actions=7), s, a, sn)
+    _, _, _, n = c.arrays()
+    assert int(c.size) == 64
+    assert float(n.sum() + float(c.overflow)) == 500  # every observation accounted
+
+
+def test_merge_equals_adding_everything_to_one_table():
+    rng = np.random.default_rng(4)
+    t1, t2 = random_transitions(rng, 200), random_transitions(rng, 200)
+    a = M.add(M.Counts.empty(2048, 7), *t1)
+    b = M.add(M.Counts.empty(2048, 7), *t2)
+    both = M.add(M.Counts.empty(2048, 7), *(np.concatenate(x) for x in zip(t1, t2)))
+    merged = M.merge(a, b)
+    for x, y in zip(merged.arrays(), both.arrays()):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_rescale_caps_each_state_action_at_k():
+    s = np.array([0] * 3 + [1])
+    a = np.array([2] * 3 + [2])
+    sn = np.array([0, 1, 2, 0])
+    w = np.array([1500.0, 400.0, 100.0, 700.0])
+    c = M.rescale(M.add(M.Counts.empty(16, 7), s, a, sn, w))
+    _, _, _, n = c.arrays()
+    np.testing.assert_allclose(n, [750.0, 200.0, 50.0, 700.0], rtol=1e-6)
+
+
+# ------------------------------------------------------------------- mapper
+
+
+def test_nearest_matches_scipy_kdtree():
+    rng = np.random.default_rng(5)
+    table = rng.normal(size=(5000, 25)).astype(np.float32)
+    usable = rng.random(5000) < 0.9
+    x = rng.normal(size=(300, 25)).astype(np.float32)
+    idx, d = mapper.nearest(
+        jnp.asarray(table), jnp.asarray(usable), jnp.asarray(x), block=1024
+    )
+    ref_d, ref_i = cKDTree(table[usable]).query(x)
+    np.testing.assert_allclose(np.asarray(d), ref_d, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.flatnonzero(usable)[ref_i], np.asarray(idx))
+
+
+def test_map_states_rules():
+    d = 25
+    grid = mapper.Grid(jnp.full(d, -1.0), jnp.full(d, 1.0), jnp.full(d, 20.0))
+    known = np.zeros((8, d), np.float32)
+    known[0, 0] = 0.5  # state 0
+    known[1, 0] = -0.5  # state 1
+    goal = np.zeros(d, np.float32)
+    goal[1] = 1.0
+    known[7] = goal  # the goal's row (special, not searched)
+    table = mapper.StateTable(
+        vectors=jnp.asarray(known),
+        n=jnp.int32(8),
+        fallen=jnp.int32(4),
+        collided=jnp.int32(5),
+        far=jnp.int32(6),
+        goal=jnp.int32(7),
+        goal_vector=jnp.asarray(goal),
+        ordinary=jnp.asarray([True, True] + [False] * 6),
+    )
+    raw = np.zeros((6, d), np.float32)
+    raw[0, 0] = 0.52  # near state 0 (rounds to 0.5)
+    raw[1, 0] = -0.47  # near state 1
+    raw[2, 2] = 0.9  # far from both
+    raw[3, 1] = 0.8  # within 0.5 of the goal vector
+    raw[4, 0] = 0.5  # near state 0, but the simulator says fallen
+    raw[5, 0] = 0.5  # ... collided
+    out = np.array([0, 0, 0, 0, task.FALLEN, task.COLLIDED])
+    sid = mapper.map_states(table, grid, jnp.asarray(raw), jnp.asarray(out))
+    assert np.asarray(sid).tolist() == [0, 1, 6, 7, 4, 5]
+
+
+def test_discretize_rounds_to_the_grid():
+    grid = mapper.Grid(jnp.zeros(2), jnp.ones(2), jnp.asarray([4.0, 10.0]))
+    x = jnp.asarray([[0.30, 0.34], [1.7, -0.2]])
+    np.testing.assert_allclose(
+        np.asarray(grid.discretize(x)), [[0.25, 0.3], [1.0, 0.0]], atol=1e-6
+    )
