@@ -321,9 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_repair)
 
-    from mjx_standup import sim_cli
+    from mjx_standup import learn_cli, sim_cli
 
     sim_cli.add_commands(sub)
+    learn_cli.add_commands(sub)
     return p
 
 

@@ -104,3 +104,20 @@ def test_scripted_render_writes_a_filmstrip(tmp_path):
 def test_scripted_bad_input_is_one_line(args, words):
     proc = cli("scripted", "--backend", "mujoco", *args)
     assert_one_line_error(proc, *words)
+
+
+def test_statespace_writes_a_run_and_never_overwrites_it(tmp_path):
+    run = tmp_path / "run"
+    proc = cli("statespace", "--out", str(run), "--repetitions", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    config = json.loads((run / "config.json").read_text())
+    assert config["pipe"]["repetitions"] == 1 and config["pipe"]["seed"] == 0
+    assert config["result"] == out
+    with np.load(run / "states.npz", allow_pickle=False) as z:
+        assert z["vectors"].shape == (out["states"], 25)
+        assert z["special"].tolist() == list(range(out["states"] - 4, out["states"]))
+    before = (run / "states.npz").read_bytes()
+    again = cli("statespace", "--out", str(run))
+    assert_one_line_error(again, "exists", "--force")
+    assert (run / "states.npz").read_bytes() == before

@@ -205,3 +205,20 @@ def test_discretize_rounds_to_the_grid():
     np.testing.assert_allclose(
         np.asarray(grid.discretize(x)), [[0.25, 0.3], [1.0, 0.0]], atol=1e-6
     )
+
+
+def test_nearest_is_exact_between_grid_neighbours():
+    """Rows one grid cell apart with large norms: the plain matmul form's float32
+    cancellation error exceeds their distance difference; the rescoring does not."""
+    rng = np.random.default_rng(6)
+    base = rng.uniform(-3, 3, size=(1, 25)).astype(np.float32)
+    steps = np.zeros((200, 25), np.float32)
+    steps[np.arange(200), rng.integers(0, 25, 200)] = rng.choice([-1, 1], 200) * 0.002
+    table = base + np.cumsum(steps, axis=0)
+    x = table[rng.integers(0, 200, 50)]
+    idx, d = mapper.nearest(
+        jnp.asarray(table), jnp.ones(200, bool), jnp.asarray(x), block=64
+    )
+    ref_d, _ = cKDTree(table.astype(np.float64)).query(x.astype(np.float64))
+    np.testing.assert_allclose(np.asarray(d), ref_d, atol=1e-6)
+    np.testing.assert_allclose(table[np.asarray(idx)], x, atol=1e-7)

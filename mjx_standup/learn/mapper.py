@@ -3,9 +3,10 @@
 Rules after REFERENCE.md "State-space generation": a raw observation is rounded to
 the nearest point of a uniform grid inside per-dimension bounds (50 cells per COM
 axis, 20 per quaternion component, 12 per joint angle), then mapped to the nearest
-stored state (exact Euclidean nearest neighbour, a blocked distance matmul on the
-device). Farther than `far_distance` (0.2) from every stored state → far; within
-`goal_distance` (0.5) of the goal state's vector → goal. Simulator outcomes override:
+stored state (exact Euclidean nearest neighbour: a blocked distance matmul on the
+device shortlists candidates, rescored exactly). Farther than `far_distance` (0.2)
+from every stored state → far; within `goal_distance` (0.5) of the goal state's
+vector → goal. Simulator outcomes override:
 fallen first, then collided; numerical blow-up (unstable) maps to far, since such a
 state is outside anything the model knows.
 
@@ -60,25 +61,41 @@ class StateTable:
     ordinary: jax.Array  # [C] bool, rows that the nearest-state search may return
 
 
-def nearest(table_vectors, usable, x, block: int = 4096):
-    """(index, distance) of the nearest usable row for each x [B, D]: exact, by
-    ‖x − y‖² = ‖x‖² + ‖y‖² − 2x·y over blocks of rows, full float32 precision."""
+def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
+    """(index, distance) of the nearest usable row for each x [B, D].
+
+    Per block of rows, ‖x − y‖² = ‖x‖² + ‖y‖² − 2x·y (a matmul, on data centred on
+    the block's mean) shortlists `shortlist` candidates, which are then rescored
+    exactly as Σ(x − y)². The matmul form alone is not exact in float32: grid
+    neighbours differ by less than its cancellation error.
+    """
     c = table_vectors.shape[0]
+    block = min(block, c)
+    k = min(shortlist, block)
     pad = (-c) % block
     y = jnp.pad(table_vectors, ((0, pad), (0, 0)))
     ok = jnp.pad(usable, (0, pad))
     y = y.reshape(-1, block, y.shape[1])
     ok = ok.reshape(-1, block)
-    xx = jnp.sum(x * x, axis=1)
 
     def scan(carry, blk):
         best_d, best_i, start = carry
         yb, okb = blk
+        centre = jnp.mean(yb, axis=0)
+        xc, yc = x - centre, yb - centre
         with jax.default_matmul_precision("highest"):
-            d2 = xx[:, None] + jnp.sum(yb * yb, axis=1)[None] - 2.0 * x @ yb.T
+            d2 = (
+                jnp.sum(xc * xc, axis=1)[:, None]
+                + jnp.sum(yc * yc, axis=1)[None]
+                - 2.0 * xc @ yc.T
+            )
         d2 = jnp.where(okb[None], d2, jnp.inf)
-        i = jnp.argmin(d2, axis=1)
-        d = jnp.take_along_axis(d2, i[:, None], axis=1)[:, 0]
+        _, cand = jax.lax.top_k(-d2, k)  # [B, k]
+        exact = jnp.sum((x[:, None, :] - yb[cand]) ** 2, axis=2)
+        exact = jnp.where(okb[cand], exact, jnp.inf)
+        j = jnp.argmin(exact, axis=1)
+        d = jnp.take_along_axis(exact, j[:, None], axis=1)[:, 0]
+        i = jnp.take_along_axis(cand, j[:, None], axis=1)[:, 0]
         better = d < best_d
         return (
             jnp.where(better, d, best_d),
@@ -92,9 +109,7 @@ def nearest(table_vectors, usable, x, block: int = 4096):
         jnp.int32(0),
     )
     (d2, idx, _), _ = jax.lax.scan(scan, init, (y, ok))
-    # Rounding can make a tiny distance negative; exact recomputation for the winner.
-    d = jnp.sqrt(jnp.sum((x - table_vectors[idx]) ** 2, axis=1))
-    return idx.astype(jnp.int32), d
+    return idx.astype(jnp.int32), jnp.sqrt(d2)
 
 
 @jax.jit

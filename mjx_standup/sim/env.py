@@ -12,15 +12,21 @@ Once an episode has an outcome, further steps leave the state unchanged.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import io
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+# MJX prints "Failed to import warp" to stdout when the optional Warp backend is not
+# installed; that would corrupt our --json output, so the import is kept quiet.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import task

@@ -1,0 +1,263 @@
+"""The state-action "pipe" around the scripted stand-up: the discretized state space.
+
+After REFERENCE.md "State-space generation": for every prefix length t of the scripted
+sequence, play the prefix, then each non-null increment action once; repeat R times.
+Our repetitions differ by seeded perturbations of the start (uniform initial joint
+noise of ±`joint_noise_deg` and a sliding-friction factor in 1 ± `friction_jitter`,
+one draw per repetition), since MJX itself is deterministic.
+
+The rollouts share their prefixes: the R robots play the prefix once in one batch,
+and every prefix state is then branched into all actions in one jitted batch of
+R × (number of actions) single steps (`chunk` rows at a time). Fallen and collided
+samples are dropped; per-dimension bounds are the sample min/max widened by `margin`
+(0.1, in the units of each dimension, as the reference) on each side; samples are
+rounded to the grid (mapper.py) and deduplicated.
+The initial (supine) state is added and marked, the goal vector is the discretized
+end state of the unperturbed scripted stand-up, and the four special states fallen,
+collided, far and goal take the last four ids, as in the reference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_standup.learn.mapper import Grid, StateTable, default_cells
+from mjx_standup.sim import constants as C
+from mjx_standup.sim import task
+from mjx_standup.sim.env import EnvParams, StandupEnv
+from mjx_standup.sim.scripted import SCRIPTED
+
+SPECIAL = ("fallen", "collided", "far", "goal")
+
+
+@dataclasses.dataclass(frozen=True)
+class PipeConfig:
+    prefixes: int = len(SCRIPTED)  # prefix lengths 0..prefixes-1
+    actions: tuple[int, ...] | None = None  # None: all 728 non-null increments
+    repetitions: int = 10
+    joint_noise_deg: float = 2.0
+    friction_jitter: float = 0.2
+    margin: float = 0.1  # added to both bounds of every dimension
+    chunk: int = 8192
+    seed: int = 0
+
+    def action_ids(self) -> np.ndarray:
+        if self.actions is None:
+            ids = np.arange(C.N_INCREMENT_ACTIONS)
+            return ids[ids != C.NULL_ACTION]
+        return np.asarray(self.actions, np.int64)
+
+    def validate(self) -> None:
+        if not 1 <= self.prefixes <= len(SCRIPTED):
+            raise ValueError(
+                f"prefixes must be in 1..{len(SCRIPTED)}, got {self.prefixes}"
+            )
+        ids = self.action_ids()
+        if ids.size == 0 or ids.min() < 0 or ids.max() >= C.N_INCREMENT_ACTIONS:
+            raise ValueError("pipe actions must be increment ids 0..728")
+        if self.repetitions < 1 or self.chunk < 1:
+            raise ValueError("repetitions and chunk must be ≥ 1")
+        if self.joint_noise_deg < 0 or not 0 <= self.friction_jitter < 1:
+            raise ValueError("joint_noise_deg must be ≥ 0, friction_jitter in [0, 1)")
+        if self.margin < 0:
+            raise ValueError(f"margin must be ≥ 0, got {self.margin}")
+
+
+PRESETS = {
+    # A few minutes on the 2-core CPU: 2 prefixes x 6 actions x 2 repetitions.
+    "tiny": PipeConfig(
+        prefixes=2, actions=(475, 579, 337, 394, 12, 700), repetitions=2
+    ),
+    # The paper's scale (for a GPU): every prefix x 728 actions x 10 repetitions.
+    "paper": PipeConfig(),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Pipe:
+    table: StateTable
+    grid: Grid
+    init: int  # id of the initial (supine) state
+    samples: int  # rollouts made
+    kept: int  # samples neither fallen nor collided
+    seconds: float
+    raw: np.ndarray  # [kept + 1, 25] the initial state and the kept samples, raw
+
+    @property
+    def n_states(self) -> int:
+        return int(self.table.n)
+
+
+def _perturbations(cfg: PipeConfig):
+    key = jax.random.PRNGKey(cfg.seed)
+    k_reset, k_fric = jax.random.split(key)
+    keys = jax.random.split(k_reset, cfg.repetitions)
+    jitter = cfg.friction_jitter
+    fric = jax.random.uniform(
+        k_fric, (cfg.repetitions,), minval=1 - jitter, maxval=1 + jitter
+    )
+    base = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
+    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * cfg.repetitions), base)
+    return keys, dataclasses.replace(params, friction_scale=fric)
+
+
+def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> Pipe:
+    """Build the pipe state space for `cfg` (deterministic for cfg.seed)."""
+    cfg.validate()
+    t0 = time.perf_counter()
+    env = env or StandupEnv()
+    actions = jnp.asarray(cfg.action_ids(), jnp.int32)
+    keys, params = _perturbations(cfg)
+    reset, step = _batched(env)
+    r, n_a = cfg.repetitions, int(actions.shape[0])
+    rows = r * n_a
+    chunk = max(min(cfg.chunk, rows), r)
+    n_chunks = -(-rows // chunk)
+    # The prefix robots run in a batch of the branch shape (rows ≥ r repeat robot
+    # 0), so that one compiled step serves both: MJX compiles slowly on a CPU.
+    lead = np.where(np.arange(chunk) < r, np.arange(chunk), 0)
+    lead_keys = keys[jnp.asarray(lead)]
+    params = jax.tree_util.tree_map(lambda x: x[jnp.asarray(lead)], params)
+    state = reset(lead_keys, params)
+    init_obs = np.asarray(reset(lead_keys, _unperturbed(params)).obs[0])
+    # Branch rows: repetition i, action j -> row i * n_a + j (padded to chunks).
+    rep_of = np.repeat(np.arange(r), n_a)
+    act_of = np.tile(np.asarray(actions), r)
+    pad = n_chunks * chunk - rows
+    rep_of = np.concatenate([rep_of, np.zeros(pad, int)])
+    act_of = np.concatenate([act_of, np.full(pad, C.NULL_ACTION)])
+    obs_out, keep_out = [], []
+    for t in range(cfg.prefixes):
+        if t > 0:
+            state = step(state, jnp.full(chunk, SCRIPTED[t - 1], jnp.int32), params)
+        for c in range(n_chunks):
+            sel = slice(c * chunk, (c + 1) * chunk)
+            ridx = jnp.asarray(rep_of[sel])
+            branch = jax.tree_util.tree_map(lambda x, i=ridx: x[i], state)
+            p = jax.tree_util.tree_map(lambda x, i=ridx: x[i], params)
+            out = step(branch, jnp.asarray(act_of[sel], jnp.int32), p)
+            valid = np.arange(c * chunk, (c + 1) * chunk) < rows
+            # A robot already terminal after its prefix gives no new sample.
+            live = np.asarray(branch.outcome) == task.RUNNING
+            oc = np.asarray(out.outcome)
+            keep = valid & live & (oc != task.FALLEN) & (oc != task.COLLIDED)
+            keep &= oc != task.UNSTABLE
+            obs_out.append(np.asarray(out.obs)[keep])
+            keep_out.append(int(valid.sum()))
+            if progress is not None:
+                progress(t, c, n_chunks)
+    samples = np.concatenate([init_obs[None]] + obs_out).astype(np.float64)
+    kept = samples.shape[0] - 1
+    goal_obs = _goal_observation(env)
+    lo, hi = samples.min(0) - cfg.margin, samples.max(0) + cfg.margin
+    grid = Grid(
+        jnp.asarray(lo, jnp.float32),
+        jnp.asarray(hi, jnp.float32),
+        jnp.asarray(default_cells(), jnp.float32),
+    )
+    disc = np.asarray(grid.discretize(jnp.asarray(samples, jnp.float32)))
+    uniq, first = np.unique(disc, axis=0, return_index=True)
+    uniq = uniq[np.argsort(first)]  # keep first-seen order: the initial state is 0
+    goal_vec = np.asarray(grid.discretize(jnp.asarray(goal_obs, jnp.float32)))
+    n_ord = uniq.shape[0]
+    vectors = np.concatenate([uniq, np.zeros((4, uniq.shape[1]), np.float32)])
+    vectors[n_ord + 3] = goal_vec
+    ordinary = np.zeros(n_ord + 4, bool)
+    ordinary[:n_ord] = True
+    table = StateTable(
+        vectors=jnp.asarray(vectors, jnp.float32),
+        n=jnp.int32(n_ord + 4),
+        fallen=jnp.int32(n_ord),
+        collided=jnp.int32(n_ord + 1),
+        far=jnp.int32(n_ord + 2),
+        goal=jnp.int32(n_ord + 3),
+        goal_vector=jnp.asarray(goal_vec, jnp.float32),
+        ordinary=jnp.asarray(ordinary),
+    )
+    return Pipe(
+        table=table,
+        grid=grid,
+        init=0,
+        samples=sum(keep_out),
+        kept=kept,
+        seconds=time.perf_counter() - t0,
+        raw=samples,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _batched(env: StandupEnv):
+    """Jitted, vmapped reset and step, once per environment."""
+    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+def _unperturbed(params: EnvParams) -> EnvParams:
+    return dataclasses.replace(
+        params,
+        joint_noise=jnp.zeros_like(params.joint_noise),
+        friction_scale=jnp.ones_like(params.friction_scale),
+    )
+
+
+def _goal_observation(env: StandupEnv) -> np.ndarray:
+    """The end state of the unperturbed scripted stand-up (MuJoCo C twin)."""
+    from mjx_standup.sim.cpu import CpuStandup
+
+    cpu = CpuStandup(model_path=None)
+    for a in SCRIPTED:
+        cpu.step(a)
+    return cpu.obs()
+
+
+def save(pipe: Pipe, path) -> None:
+    """states.npz (plain arrays, loaded with allow_pickle=False), atomically."""
+    import os
+
+    t = pipe.table
+    arrays = dict(
+        vectors=np.asarray(t.vectors)[: int(t.n)],
+        special=np.array([int(t.fallen), int(t.collided), int(t.far), int(t.goal)]),
+        special_names=np.array(SPECIAL),
+        init=np.int64(pipe.init),
+        lo=np.asarray(pipe.grid.lo),
+        hi=np.asarray(pipe.grid.hi),
+        cells=np.asarray(pipe.grid.cells),
+        goal_vector=np.asarray(t.goal_vector),
+    )
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+def load(path, capacity: int | None = None) -> tuple[StateTable, Grid, int]:
+    """(table, grid, init) from states.npz; `capacity` leaves room to grow."""
+    with np.load(path, allow_pickle=False) as z:
+        vec = z["vectors"]
+        special = z["special"]
+        n = vec.shape[0]
+        cap = max(capacity or n, n)
+        vectors = np.zeros((cap, vec.shape[1]), np.float32)
+        vectors[:n] = vec
+        ordinary = np.zeros(cap, bool)
+        ordinary[:n] = True
+        ordinary[special] = False
+        table = StateTable(
+            vectors=jnp.asarray(vectors),
+            n=jnp.int32(n),
+            fallen=jnp.int32(special[0]),
+            collided=jnp.int32(special[1]),
+            far=jnp.int32(special[2]),
+            goal=jnp.int32(special[3]),
+            goal_vector=jnp.asarray(z["goal_vector"]),
+            ordinary=jnp.asarray(ordinary),
+        )
+        grid = Grid(jnp.asarray(z["lo"]), jnp.asarray(z["hi"]), jnp.asarray(z["cells"]))
+        return table, grid, int(z["init"])

@@ -1,0 +1,117 @@
+"""`mjx-standup statespace`: generate the pipe state space into a run directory.
+
+Writes RUN/config.json (the full pipe config, the seed and the versions) and
+RUN/states.npz (plain arrays: vectors, special ids, grid bounds and cells, the
+initial id, the goal vector), each atomically. An existing states.npz is never
+overwritten without --force.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+
+
+def _progress(total_prefixes):
+    start = time.perf_counter()
+
+    def report(t, c, n_chunks):
+        done = t * n_chunks + c + 1
+        total = total_prefixes * n_chunks
+        rate = done / max(time.perf_counter() - start, 1e-9)
+        bar = "#" * int(30 * done / total)
+        print(
+            f"\r  prefix {t + 1}/{total_prefixes} [{bar:<30}] {done}/{total} batches "
+            f"({rate:.2f}/s)",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+        if done == total:
+            print(file=sys.stderr)
+
+    return report
+
+
+def cmd_statespace(args) -> int:
+    from mjx_standup.cli import UserError
+    from mjx_standup.learn import pipe
+
+    cfg = pipe.PRESETS[args.preset]
+    overrides = {
+        k: v
+        for k, v in dict(
+            seed=args.seed, repetitions=args.repetitions, chunk=args.chunk
+        ).items()
+        if v is not None
+    }
+    cfg = dataclasses.replace(cfg, **overrides)
+    try:
+        cfg.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    states = os.path.join(args.out, "states.npz")
+    if os.path.exists(states) and not args.force:
+        raise UserError(f"{states} exists (use --force to replace it)")
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise UserError(f"--out {args.out} is not a directory")
+    os.makedirs(args.out, exist_ok=True)
+
+    import jax
+    import mujoco
+
+    config = dict(
+        command="statespace",
+        preset=args.preset,
+        pipe=dataclasses.asdict(cfg),
+        versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
+        device=str(jax.devices()[0]),
+        date=time.strftime("%Y-%m-%d %H:%M:%S"),
+    )
+    print(
+        f"pipe '{args.preset}': {cfg.prefixes} prefixes x "
+        f"{len(cfg.action_ids())} actions x {cfg.repetitions} repetitions "
+        f"on {config['device']}",
+        file=sys.stderr,
+    )
+    result = pipe.generate(cfg, progress=_progress(cfg.prefixes))
+    pipe.save(result, states)
+    config["result"] = dict(
+        states=result.n_states,
+        ordinary_states=result.n_states - 4,
+        samples=result.samples,
+        kept=result.kept,
+        seconds=result.seconds,
+    )
+    tmp = os.path.join(args.out, f"config.json.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(config, f, indent=1)
+    os.replace(tmp, os.path.join(args.out, "config.json"))
+    r = config["result"]
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(
+        f"{r['samples']} rollouts, {r['kept']} kept (not fallen or collided) -> "
+        f"{r['ordinary_states']} states + 4 special = {r['states']} "
+        f"(paper: 17,614 + 4), {r['seconds']:.1f} s\n"
+        f"written: {states}, {os.path.join(args.out, 'config.json')}"
+    )
+    return 0
+
+
+def add_commands(sub) -> None:
+    from mjx_standup.learn.pipe import PRESETS
+
+    s = sub.add_parser("statespace", help="generate the pipe state space (learn/)")
+    s.add_argument("--out", required=True, metavar="RUN", help="run directory")
+    s.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
+    s.add_argument("--seed", type=int)
+    s.add_argument("--repetitions", type=int)
+    s.add_argument("--chunk", type=int, help="robots per batched step")
+    s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_statespace)

@@ -1,0 +1,79 @@
+"""Pipe generation on a tiny preset: deterministic for a seed, every kept sample in
+the table, special ids last, the files round-trip."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_standup.learn import mapper, pipe
+from mjx_standup.sim.env import StandupEnv
+
+CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579, 12), repetitions=2, seed=3)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return StandupEnv()
+
+
+@pytest.fixture(scope="module")
+def built(env):
+    return pipe.generate(CFG, env)
+
+
+def test_pipe_is_deterministic_for_a_seed(env, built):
+    again = pipe.generate(CFG, env)
+    np.testing.assert_array_equal(
+        np.asarray(again.table.vectors), np.asarray(built.table.vectors)
+    )
+    np.testing.assert_array_equal(again.raw, built.raw)
+
+
+def test_pipe_table_layout(built):
+    t = built.table
+    n = int(t.n)
+    # 2 prefixes x 3 actions x 2 repetitions, plus the initial state.
+    assert built.samples == 12 and built.raw.shape[0] == built.kept + 1
+    assert [int(t.fallen), int(t.collided), int(t.far), int(t.goal)] == list(
+        range(n - 4, n)
+    )
+    ordinary = np.asarray(t.vectors)[: n - 4]
+    assert np.unique(ordinary, axis=0).shape[0] == n - 4  # deduplicated
+    # The grid's bounds contain every sample with the margin.
+    assert np.all(np.asarray(built.grid.lo) < built.raw.min(0))
+    assert np.all(np.asarray(built.grid.hi) > built.raw.max(0))
+
+
+def test_every_kept_sample_maps_to_its_own_state(built):
+    t, g = built.table, built.grid
+    sid = np.asarray(mapper.map_states(t, g, jnp.asarray(built.raw, jnp.float32)))
+    n_ord = int(t.n) - 4
+    vec = np.asarray(t.vectors)
+    disc = np.asarray(g.discretize(jnp.asarray(built.raw, jnp.float32)))
+    for k, s in enumerate(sid):
+        if s == int(t.goal):
+            continue  # within the goal distance: the goal rule wins
+        assert s < n_ord
+        np.testing.assert_allclose(vec[s], disc[k], atol=1e-6)
+    assert sid[0] == built.init == 0  # the supine start is state 0
+
+
+def test_states_file_round_trips(built, tmp_path):
+    path = tmp_path / "states.npz"
+    pipe.save(built, path)
+    table, grid, init = pipe.load(path, capacity=int(built.table.n) + 50)
+    assert table.vectors.shape[0] == int(built.table.n) + 50  # room to grow
+    assert int(table.n) == int(built.table.n) and init == built.init
+    n = int(table.n)
+    np.testing.assert_array_equal(
+        np.asarray(table.vectors)[:n], np.asarray(built.table.vectors)[:n]
+    )
+    np.testing.assert_array_equal(np.asarray(grid.lo), np.asarray(built.grid.lo))
+    assert not np.asarray(table.ordinary)[n - 4 :].any()
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="prefixes"):
+        pipe.PipeConfig(prefixes=0).validate()
+    with pytest.raises(ValueError, match="increment"):
+        pipe.PipeConfig(actions=(729,)).validate()
