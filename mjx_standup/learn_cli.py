@@ -1,9 +1,11 @@
-"""`mjx-standup statespace`: generate the pipe state space into a run directory.
+"""`mjx-standup statespace` and `mjx-standup learn`: the learn/ half on a run directory.
 
-Writes RUN/config.json (the full pipe config, the seed and the versions) and
+`statespace` writes RUN/config.json (the full pipe config, the seed, the versions) and
 RUN/states.npz (plain arrays: vectors, special ids, grid bounds and cells, the
 initial id, the goal vector), each atomically. An existing states.npz is never
-overwritten without --force.
+overwritten without --force. `learn` runs batched Q-learning in RUN (see
+learn/run.py for the files), with a progress line per batch and a summary; an
+interrupted run continues with --resume.
 """
 
 from __future__ import annotations
@@ -103,6 +105,77 @@ def cmd_statespace(args) -> int:
     return 0
 
 
+LEARN_PRESETS = {
+    "tiny": dict(episodes=64, batch=16, max_steps=16, counts_capacity=1 << 16),
+    "paper": dict(episodes=100_000, batch=4096, max_steps=30),
+}
+
+
+def cmd_learn(args) -> int:
+    from mjx_standup.cli import UserError
+    from mjx_standup.learn import loop
+    from mjx_standup.learn import run as R
+
+    values = dict(LEARN_PRESETS[args.preset])
+    for name in ("episodes", "batch", "max_steps", "seed"):
+        v = getattr(args, name)
+        if v is not None:
+            values[name] = v
+    cfg = loop.LearnConfig(**values)
+    try:
+        cfg.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    start = time.perf_counter()
+
+    def progress(done, total, line):
+        o = line["outcomes"]
+        mix = " ".join(f"{k} {v}" for k, v in o.items() if v)
+        bar = "#" * int(30 * done / total)
+        print(
+            f"\r  [{bar:<30}] batch {done}/{total}  episodes {line['episodes']}  "
+            f"{mix}  return {line['mean_return']:.1f}  "
+            f"{line['episodes_per_s']:.1f} ep/s   ",
+            end="\n" if done == total else "",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    try:
+        out = R.learn(args.out, cfg, resume=args.resume, progress=progress)
+    except R.RunError as e:
+        raise UserError(str(e)) from None
+    seconds = time.perf_counter() - start
+    with open(os.path.join(args.out, "metrics.jsonl")) as f:
+        lines = [json.loads(x) for x in f if x.strip()]
+    totals = {}
+    for ln in lines:
+        for k, v in ln["outcomes"].items():
+            totals[k] = totals.get(k, 0) + v
+    summary = dict(
+        batches=out["batches"],
+        episodes=sum(sum(ln["outcomes"].values()) for ln in lines),
+        outcomes=totals,
+        seconds=seconds,
+        counts_rows=lines[-1]["counts_rows"] if lines else 0,
+        counts_overflow=lines[-1]["counts_overflow"] if lines else 0.0,
+    )
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    n = max(summary["episodes"], 1)
+    mix = ", ".join(f"{k} {v} ({100 * v / n:.1f} %)" for k, v in totals.items())
+    print(
+        f"{summary['episodes']} episodes in {summary['batches']} batches, "
+        f"{seconds:.1f} s this call\n"
+        f"  outcomes: {mix}\n"
+        f"  counts: {summary['counts_rows']} (s, a, s') rows, "
+        f"{summary['counts_overflow']:g} observations over capacity\n"
+        f"  written: {args.out}/q.npy, counts.npz, metrics.jsonl, checkpoint.npz"
+    )
+    return 0
+
+
 def add_commands(sub) -> None:
     from mjx_standup.learn.pipe import PRESETS
 
@@ -115,3 +188,14 @@ def add_commands(sub) -> None:
     s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_statespace)
+
+    r = sub.add_parser("learn", help="batched ε-greedy Q-learning in a run (learn/)")
+    r.add_argument("--out", required=True, metavar="RUN", help="run directory")
+    r.add_argument("--preset", choices=sorted(LEARN_PRESETS), default="tiny")
+    r.add_argument("--episodes", type=int)
+    r.add_argument("--batch", type=int, help="robots in lockstep")
+    r.add_argument("--max-steps", type=int, dest="max_steps")
+    r.add_argument("--seed", type=int)
+    r.add_argument("--resume", action="store_true", help="continue RUN")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_learn)

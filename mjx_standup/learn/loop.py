@@ -1,0 +1,226 @@
+"""Batched ε-greedy Q-learning on the pipe: B robots in lockstep, one jitted batch.
+
+One *batch* = B episodes played side by side in a `lax.scan` of `max_steps` actions:
+each step maps every robot's observation to a state id (mapper.py), picks ε-greedy
+actions from Q (all 729 increment actions), steps the MJX environment, maps the
+result, and records (s, a, r, s', done). A robot's episode ends at a terminal state
+(goal, fallen, collided, far) or at the step cap; later steps are padding. After the
+scan the batch's transitions update Q once (qlearn.update: duplicates averaged) and
+are added to the observation counts; then α and ε decay (×0.999 while > 0.1).
+
+Episodes may start from a prefix of the scripted stand-up (REFERENCE.md): robot b
+plays SCRIPTED[:i] first, with P(i) = (n − i) / (n(n+1)/2) over i = 0..n−1, and those
+steps are recorded like any other. Before learning, Q is initialised to 10 and the
+scripted trajectories (of one batch of perturbed robots) are replayed `warm_passes`
+times with α = 1, so the scripted path is known first (`warm_start`).
+
+Rewards are named terms: goal 1000, fallen/collided/far −100, every other step +1
+(the paper; the reference used −1: `step=-1`).
+
+Every batch uses the key fold_in(key(seed), batch index): a resumed run replays
+exactly what an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_standup.learn import counts as M
+from mjx_standup.learn import qlearn
+from mjx_standup.learn.mapper import StateTable, map_states
+from mjx_standup.sim import constants as C
+from mjx_standup.sim.env import EnvParams, StandupEnv
+from mjx_standup.sim.scripted import SCRIPTED
+
+# Episode end codes, per robot.
+CAP, GOAL, FALLEN, COLLIDED, FAR = 0, 1, 2, 3, 4
+END_NAMES = ("cap", "goal", "fallen", "collided", "far")
+
+
+@dataclasses.dataclass(frozen=True)
+class Rewards:
+    goal: float = 1000.0
+    fallen: float = -100.0
+    collided: float = -100.0
+    far: float = -100.0
+    step: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnConfig:
+    episodes: int = 100_000
+    batch: int = 4096
+    max_steps: int = 30
+    seed: int = 0
+    prefix_starts: bool = True
+    joint_noise_deg: float = 2.0  # initial joint noise of every episode
+    warm_passes: int = 5
+    counts_capacity: int = 1 << 22
+    checkpoint_every: int = 10  # batches
+    alpha: float = 0.5
+    gamma: float = 0.9
+    epsilon: float = 0.15
+    rewards: Rewards = dataclasses.field(default_factory=Rewards)
+
+    def validate(self) -> None:
+        for name in (
+            "episodes",
+            "batch",
+            "max_steps",
+            "counts_capacity",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if self.warm_passes < 0 or self.checkpoint_every < 1:
+            raise ValueError("warm_passes must be ≥ 0 and checkpoint_every ≥ 1")
+        if not (0 < self.alpha <= 1 and 0 <= self.gamma < 1 and 0 <= self.epsilon <= 1):
+            raise ValueError("need 0 < alpha ≤ 1, 0 ≤ gamma < 1, 0 ≤ epsilon ≤ 1")
+
+    @property
+    def n_batches(self) -> int:
+        return -(-self.episodes // self.batch)
+
+    def q_params(self) -> qlearn.QParams:
+        return qlearn.QParams.reference(
+            alpha=self.alpha, gamma=self.gamma, epsilon=self.epsilon
+        )
+
+
+def prefix_probabilities(n: int = len(SCRIPTED)) -> np.ndarray:
+    """P(start after i scripted steps) = (n − i) / (n(n+1)/2), i = 0..n−1."""
+    i = np.arange(n)
+    return (n - i) / (n * (n + 1) / 2)
+
+
+def _terminal_code(sid, table: StateTable):
+    return jnp.select(
+        [
+            sid == table.goal,
+            sid == table.fallen,
+            sid == table.collided,
+            sid == table.far,
+        ],
+        [GOAL, FALLEN, COLLIDED, FAR],
+        CAP,
+    )
+
+
+def _reward(code, rw: Rewards):
+    return jnp.select(
+        [code == GOAL, code == FALLEN, code == COLLIDED, code == FAR],
+        [rw.goal, rw.fallen, rw.collided, rw.far],
+        rw.step,
+    ).astype(jnp.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
+    """Jitted: (key, q, epsilon, table, grid, env params) -> transitions [T, B]."""
+    scripted = jnp.asarray(SCRIPTED, jnp.int32)
+    n = len(SCRIPTED)
+    probs = jnp.asarray(prefix_probabilities(n), jnp.float32)
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    step = jax.vmap(env.step, in_axes=(0, 0, None))
+
+    def run(key, q, epsilon, start_mode, table, grid, params):
+        k_reset, k_prefix, k_act = jax.random.split(key, 3)
+        state = reset(jax.random.split(k_reset, batch), params)
+        start = jax.random.choice(k_prefix, n, (batch,), p=probs)
+        # start_mode 0: no prefix, 1: random prefix, 2: the whole scripted sequence.
+        start = jnp.select([start_mode == 0, start_mode == 1], [0, start], n)
+        sid = map_states(table, grid, state.obs, state.outcome)
+        alive = jnp.ones(batch, bool)
+        allowed = jnp.ones((batch, q.shape[1]), bool).at[:, C.RESET_ACTION].set(False)
+
+        def body(carry):
+            state, sid, alive, t, rec = carry
+            greedy = qlearn.epsilon_greedy(
+                jax.random.fold_in(k_act, t), q[sid], epsilon, allowed
+            )
+            follow = t < start
+            a = jnp.where(follow, scripted[jnp.minimum(t, n - 1)], greedy)
+            nxt = step(state, a, params)
+            sid2 = map_states(table, grid, nxt.obs, nxt.outcome)
+            code = _terminal_code(sid2, table)
+            done = code != CAP
+            r = _reward(code, rewards)
+            row = (sid, a, r, sid2, done, alive, code)
+            rec = tuple(buf.at[t].set(x) for buf, x in zip(rec, row))
+            return nxt, sid2, alive & ~done, t + 1, rec
+
+        # A while_loop rather than a scan: the batch stops as soon as every episode
+        # has ended (under vmap, finished robots would otherwise still be simulated).
+        empty = tuple(
+            jnp.zeros((max_steps, batch), dt)
+            for dt in (
+                jnp.int32,
+                jnp.int32,
+                jnp.float32,
+                jnp.int32,
+                bool,
+                bool,
+                jnp.int32,
+            )
+        )
+        carry = (state, sid, alive, jnp.int32(0), empty)
+        carry = jax.lax.while_loop(
+            lambda c: (c[3] < max_steps) & jnp.any(c[2]), body, carry
+        )
+        return carry[4]
+
+    return jax.jit(run)
+
+
+def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
+    """Transitions (s, a, r, s', done, valid, end code) of one batch, each [T, B]."""
+    fn = _episode_fn(env, cfg.batch, cfg.max_steps, cfg.rewards)
+    params = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
+    if start_mode is None:
+        start_mode = 1 if cfg.prefix_starts else 0
+    return fn(key, q, jnp.float32(epsilon), jnp.int32(start_mode), table, grid, params)
+
+
+def episode_summary(rec) -> dict:
+    """Per batch: outcome counts and mean return over the B episodes."""
+    _, _, r, _, done, valid, code = (np.asarray(x) for x in rec)
+    ret = (r * valid).sum(0)
+    ended = (done & valid).any(0)
+    last = np.where(
+        ended, code[np.argmax(done & valid, axis=0), np.arange(code.shape[1])], CAP
+    )
+    counts = {name: int((last == k).sum()) for k, name in enumerate(END_NAMES)}
+    return dict(outcomes=counts, mean_return=float(ret.mean()))
+
+
+@jax.jit
+def _apply(q, rec, alpha, gamma):
+    s, a, r, s2, done, valid, _ = (x.reshape(-1) for x in rec)
+    return qlearn.update(q, s, a, r, s2, done, alpha, gamma, valid=valid)
+
+
+def learn_batch(env, cfg, key, q, counts: M.Counts, qp: qlearn.QParams, table, grid):
+    """One batch: play, update Q, add counts, decay the schedule."""
+    rec = play_batch(env, cfg, key, q, qp.epsilon, table, grid)
+    q = _apply(q, rec, qp.alpha, qp.gamma)
+    s, a, _, s2, _, valid, _ = rec
+    counts = M.add(counts, s, a, s2, valid.astype(jnp.float32))
+    return q, counts, qp.decayed(), episode_summary(rec)
+
+
+def warm_start(env, cfg: LearnConfig, q, table, grid, key):
+    """Q after replaying scripted trajectories with α = 1 (REFERENCE.md: recorded 50
+    times, replayed 5 times), and those transitions for the counts. Here one batch
+    of `cfg.batch` perturbed robots plays the whole scripted sequence (the same
+    compiled program as learning; the first `max_steps` steps of it), replayed
+    `warm_passes` times."""
+    rec = play_batch(env, cfg, key, q, 0.0, table, grid, start_mode=2)
+    s, a, r, s2, done, valid, _ = (x.reshape(-1) for x in rec)
+    for _ in range(cfg.warm_passes):
+        q = qlearn.update(q, s, a, r, s2, done, 1.0, cfg.gamma, valid=valid)
+    return q, (s, a, s2, valid)

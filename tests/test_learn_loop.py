@@ -1,0 +1,106 @@
+"""Q-learning runs on a tiny pipe: the files, the Q/counts invariant, and resume after
+an interruption equal to an uninterrupted run."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from mjx_standup.learn import loop, pipe
+from mjx_standup.learn import run as R
+from mjx_standup.learn.qlearn import Q_INIT
+from mjx_standup.sim.env import StandupEnv
+
+CFG = loop.LearnConfig(
+    episodes=12, batch=4, max_steps=6, counts_capacity=4096, checkpoint_every=1
+)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return StandupEnv()
+
+
+@pytest.fixture(scope="module")
+def states(env, tmp_path_factory):
+    cfg = pipe.PipeConfig(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
+    path = tmp_path_factory.mktemp("pipe") / "states.npz"
+    pipe.save(pipe.generate(cfg, env), path)
+    return path
+
+
+def new_run(tmp_path, states, name):
+    d = tmp_path / name
+    d.mkdir()
+    shutil.copy(states, d / "states.npz")
+    return str(d)
+
+
+def metrics(run):
+    with open(os.path.join(run, "metrics.jsonl")) as f:
+        lines = [json.loads(x) for x in f]
+    for ln in lines:
+        ln.pop("episodes_per_s")  # wall-clock
+    return lines
+
+
+@pytest.fixture(scope="module")
+def full_run(env, states, tmp_path_factory):
+    run = new_run(tmp_path_factory.mktemp("full"), states, "run")
+    R.learn(run, CFG, env=env)
+    return run
+
+
+def test_run_files_and_the_q_counts_invariant(full_run):
+    q = np.load(os.path.join(full_run, "q.npy"), allow_pickle=False)
+    with np.load(os.path.join(full_run, "counts.npz"), allow_pickle=False) as z:
+        s, a, s2, n = z["s"], z["a"], z["s_next"], z["n"]
+        assert float(z["overflow"]) == 0
+    lines = metrics(full_run)
+    assert [ln["batch"] for ln in lines] == [0, 1, 2]
+    assert all(sum(ln["outcomes"].values()) == CFG.batch for ln in lines)
+    assert lines[1]["epsilon"] == pytest.approx(0.15 * 0.999)
+    assert np.all(n >= 1) and np.all((s < q.shape[0]) & (s2 < q.shape[0]))
+    # Q moved away from its initial value exactly where a transition was counted.
+    changed = set(zip(*np.nonzero(q != Q_INIT)))
+    assert changed == set(zip(s.tolist(), a.tolist()))
+    config = json.load(open(os.path.join(full_run, "config.json")))
+    assert config["learn"]["seed"] == 0 and config["learn"]["batch"] == 4
+
+
+def test_resume_after_interruption_equals_an_uninterrupted_run(
+    env, states, full_run, tmp_path
+):
+    run = new_run(tmp_path, states, "interrupted")
+    R.learn(run, CFG, env=env, stop_after=1)  # "killed" after one batch
+    assert len(metrics(run)) == 1
+    with pytest.raises(R.RunError, match="--resume"):
+        R.learn(run, CFG, env=env)  # a new run would overwrite it
+    R.learn(run, CFG, env=env, resume=True)
+    for name in ("q.npy",):
+        np.testing.assert_array_equal(
+            np.load(os.path.join(run, name)), np.load(os.path.join(full_run, name))
+        )
+    with (
+        np.load(os.path.join(run, "counts.npz")) as a,
+        np.load(os.path.join(full_run, "counts.npz")) as b,
+    ):
+        for k in ("s", "a", "s_next", "n"):
+            np.testing.assert_array_equal(a[k], b[k])
+    assert metrics(run) == metrics(full_run)
+
+
+def test_resume_needs_a_checkpoint(env, states, tmp_path):
+    run = new_run(tmp_path, states, "fresh")
+    with pytest.raises(R.RunError, match="nothing to resume"):
+        R.learn(run, CFG, env=env, resume=True)
+    with pytest.raises(R.RunError, match="statespace"):
+        R.learn(str(tmp_path / "missing"), CFG, env=env)
+
+
+def test_prefix_start_distribution():
+    p = loop.prefix_probabilities(13)
+    assert p.sum() == pytest.approx(1.0)
+    assert p[0] == pytest.approx(13 / 91) and p[12] == pytest.approx(1 / 91)
