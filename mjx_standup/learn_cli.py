@@ -176,12 +176,16 @@ def cmd_learn(args) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
-    from mjx_standup.learn.pipe import PRESETS
+# The names of learn.pipe.PRESETS, spelled out: building the parser must not import
+# the simulator (MuJoCo picks its GL platform when first imported, and `scripted
+# --render` sets it only once it knows it renders). tests/test_learn_pipe.py checks.
+PIPE_PRESETS = ("paper", "tiny")
 
+
+def add_commands(sub) -> None:
     s = sub.add_parser("statespace", help="generate the pipe state space (learn/)")
     s.add_argument("--out", required=True, metavar="RUN", help="run directory")
-    s.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
+    s.add_argument("--preset", choices=PIPE_PRESETS, default="tiny")
     s.add_argument("--seed", type=int)
     s.add_argument("--repetitions", type=int)
     s.add_argument("--chunk", type=int, help="robots per batched step")

@@ -77,3 +77,18 @@ def test_bad_config_is_refused():
         pipe.PipeConfig(prefixes=0).validate()
     with pytest.raises(ValueError, match="increment"):
         pipe.PipeConfig(actions=(729,)).validate()
+
+
+def test_cli_knows_every_preset_and_imports_no_simulator():
+    import subprocess
+    import sys
+
+    from mjx_standup import learn_cli
+
+    assert set(learn_cli.PIPE_PRESETS) == set(pipe.PRESETS)
+    code = (
+        "import sys; from mjx_standup.cli import build_parser; build_parser(); "
+        "print('mujoco' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "False", out.stderr
