@@ -16,10 +16,13 @@ sweeps/explore_standup.py and the searches in sweeps/design_standup.py. The phas
 - 11 (77): hips and elbows flex, knees and ankles extend: it rises.
 - 12-14 (45, 253, 37): legs straighten and the arms come back to the T-pose.
 
-STATUS: reliable only unperturbed. Steps 9-10 are a dynamic move; with ±2° initial
-joint noise and friction ±20 % it reaches the goal in about a third of the
-rollouts (sweeps/standup_reliability.py measures this; see the sim issue's note for
-why and the numbers). The goal rule itself (sim/task.py) is not loosened.
+STATUS: reliable only unperturbed. Steps 9-10 are a dynamic move: the centre of
+mass must cross over the feet on momentum, because at the hip and knee limits a
+quasi-static squat still leaves it behind them. With ±2° initial joint noise and
+friction ±20 % it reaches the goal in 10 of 64 rollouts in MuJoCo C and in MJX
+(sweeps/standup_reliability.py; BENCHMARKS.md); friction alone off by 10 % already
+makes it fall back. Single-step and paired-step searches around it (12 perturbed
+robots) found nothing more robust. The goal rule (sim/task.py) is not loosened.
 """
 
 from __future__ import annotations
