@@ -22,7 +22,8 @@ quasi-static squat still leaves it behind them. With ±2° initial joint noise a
 friction ±20 % it reaches the goal in 10 of 64 rollouts in MuJoCo C and in MJX
 (sweeps/standup_reliability.py; BENCHMARKS.md); friction alone off by 10 % already
 makes it fall back. Single-step and paired-step searches around it (12 perturbed
-robots) found nothing more robust. The goal rule (sim/task.py) is not loosened.
+robots, sweeps/robust_standup.py) found nothing more robust. The goal rule
+(sim/task.py) is not loosened.
 """
 
 from __future__ import annotations
