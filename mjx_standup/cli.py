@@ -180,11 +180,46 @@ def _read_policy(path: str, mdp) -> np.ndarray:
     return w
 
 
+def _run_model(run: str, tau: float):
+    """(model, weights, labels, writer) for a learning run directory: σ from q.npy by
+    the reference's softmax, the model from counts.npz (verify.build_choice_model)."""
+    from mjx_standup.verify.dtmc import SpecialStates, build_choice_model, policy_from_q
+
+    files = {n: os.path.join(run, n) for n in ("states.npz", "q.npy", "counts.npz")}
+    for path in files.values():
+        if not os.path.exists(path):
+            raise UserError(f"{path} not found (a run needs statespace and learn)")
+    with np.load(files["states.npz"], allow_pickle=False) as z:
+        fallen, collided, far, goal = (int(x) for x in z["special"])
+        special = SpecialStates(int(z["init"]), fallen, collided, far, goal)
+    q = np.load(files["q.npy"], allow_pickle=False)
+    with np.load(files["counts.npz"], allow_pickle=False) as z:
+        counts = (z["s"], z["a"], z["s_next"], z["n"])
+    policy = policy_from_q(q, tau=tau, terminal=[fallen, collided, far, goal])
+    model, w = build_choice_model(policy, counts, special)
+
+    def write(path, weights):
+        tmp = f"{path}.tmp{os.getpid()}.npz"
+        np.savez(
+            tmp,
+            state=model.choice_state,
+            action=model.choice_action,
+            probability=weights,
+        )
+        os.replace(tmp, path)
+
+    return model, w, model.labels, write
+
+
 def cmd_repair(args) -> int:
     from mjx_standup.verify.dtmc import ChoiceModel
     from mjx_standup.verify.explicit import read_lab, read_mdp_tra
     from mjx_standup.verify.repair import optimal_bound, repair
 
+    if os.path.isdir(args.model):
+        return _repair_run(args)
+    if not args.labels:
+        raise UserError(f"{args.model}: an MDP .tra needs its .lab file too")
     mdp = read_mdp_tra(args.model, normalize=args.normalize)
     labels = read_lab(args.labels, mdp.n_states)
     init = labels.get("init")
@@ -256,6 +291,55 @@ def cmd_repair(args) -> int:
     return 0
 
 
+def _repair_run(args) -> int:
+    from mjx_standup.verify.repair import optimal_bound, repair
+
+    model, w, labels, write = _run_model(args.model, args.tau)
+    unsafe = [u for u in args.unsafe.split(",") if u]
+    res = repair(
+        model,
+        w,
+        bound=args.bound,
+        deltas=args.deltas,
+        mode=args.mode,
+        improve_eps=args.epsilon,
+        unsafe=unsafe,
+    )
+    out_path = args.out or os.path.join(args.model, "policy_repaired.npz")
+    write(out_path, res.weights)
+    out = {
+        "run": args.model,
+        "states": model.n_states,
+        "choices": model.n_choices,
+        "before": res.before,
+        "after": res.after,
+        "bound": args.bound,
+        "bound_reached": res.bound_reached,
+        "reason": res.reason,
+        "sweeps": res.sweeps,
+        "trace": res.trace.tolist(),
+        "seconds": res.seconds,
+        "policy": out_path,
+    }
+    if args.optimal:
+        out["optimal_failure"] = optimal_bound(model, unsafe=unsafe).failure
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(
+        f"{args.model}: {model.n_states} states, {model.n_choices} state-action "
+        f"choices (σ from Q, τ = {args.tau:g})\n"
+        f"P(F {'|'.join(unsafe)}) from init: {res.before:.6g} -> {res.after:.6g} "
+        f"after {res.sweeps} sweeps ({res.reason}; λ = {args.bound:g} "
+        f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
+    )
+    if "optimal_failure" in out:
+        best = out["optimal_failure"]
+        print(f"best any policy can do on this model: P(fail) = {best:.6g}")
+    print(f"repaired policy written to {out_path}")
+    return 0
+
+
 # ------------------------------------------------------------------ main
 
 
@@ -292,9 +376,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=cmd_check)
 
-    r = sub.add_parser("repair", help="greedy repair of a policy on an MDP .tra/.lab")
-    r.add_argument("model", help="MODEL.tra with the 'mdp' header")
-    r.add_argument("labels", help="MODEL.lab")
+    r = sub.add_parser(
+        "repair", help="greedy repair of a policy: MDP .tra/.lab, or a learning run"
+    )
+    r.add_argument("model", help="MODEL.tra with the 'mdp' header, or a RUN directory")
+    r.add_argument("labels", nargs="?", help="MODEL.lab (not for a RUN)")
+    r.add_argument(
+        "--tau", type=float, default=10.0, help="softmax temperature of σ from Q (RUN)"
+    )
     r.add_argument("--policy", help="CSV state,choice,probability (default: uniform)")
     r.add_argument("--unsafe", default="fallen,collided,far")
     r.add_argument("--bound", type=_unit, default=1e-3, help="λ (default: %(default)s)")
@@ -317,7 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="also print the best failure probability any policy reaches",
     )
     r.add_argument("--normalize", action="store_true")
-    r.add_argument("--out", help="write the repaired policy as CSV")
+    r.add_argument(
+        "--out", help="repaired policy: CSV (MDP files) or .npz (RUN; default in RUN)"
+    )
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_repair)
 

@@ -104,3 +104,38 @@ def test_prefix_start_distribution():
     p = loop.prefix_probabilities(13)
     assert p.sum() == pytest.approx(1.0)
     assert p[0] == pytest.approx(13 / 91) and p[12] == pytest.approx(1 / 91)
+
+
+def test_repair_reads_a_learning_run(full_run):
+    """`mjx-standup repair RUN`: σ from q.npy, the model from counts.npz."""
+    import subprocess
+    import sys
+
+    from mjx_standup.verify.dtmc import SpecialStates, build_choice_model, policy_from_q
+    from mjx_standup.verify.reach import reach
+
+    out = subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", "repair", full_run, "--json"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["after"] <= res["before"] + 1e-12
+    assert np.all(np.diff(res["trace"]) <= 1e-12)
+    with np.load(res["policy"], allow_pickle=False) as z:
+        sums = np.bincount(z["state"], weights=z["probability"])
+    assert np.allclose(sums[sums > 0], 1.0)
+    # `before` is P(F unsafe) of σ = softmax(Q / 10) on the counted model.
+    with np.load(os.path.join(full_run, "states.npz")) as z:
+        f, c, far, g = (int(x) for x in z["special"])
+        special = SpecialStates(int(z["init"]), f, c, far, g)
+    q = np.load(os.path.join(full_run, "q.npy"))
+    with np.load(os.path.join(full_run, "counts.npz")) as z:
+        counts = (z["s"], z["a"], z["s_next"], z["n"])
+    model, w = build_choice_model(
+        policy_from_q(q, 10.0, terminal=[f, c, far, g]), counts, special
+    )
+    dtmc = model.dtmc(w)
+    x = reach(dtmc, dtmc.mask(["fallen", "collided", "far"]))[0]
+    assert abs(x.at(dtmc.init) - res["before"]) <= x.bound + 1e-9
