@@ -222,3 +222,33 @@ def test_nearest_is_exact_between_grid_neighbours():
     ref_d, _ = cKDTree(table.astype(np.float64)).query(x.astype(np.float64))
     np.testing.assert_allclose(np.asarray(d), ref_d, atol=1e-6)
     np.testing.assert_allclose(table[np.asarray(idx)], x, atol=1e-7)
+
+
+def test_growth_hook_adds_states_the_mapper_then_finds():
+    d = 25
+    grid = mapper.Grid(jnp.full(d, -1.0), jnp.full(d, 1.0), jnp.full(d, 20.0))
+    vec = np.zeros((10, d), np.float32)  # capacity 10: 3 ordinary + 4 special used
+    vec[1, 0], vec[2, 0] = 0.5, -0.5
+    table = mapper.StateTable(
+        vectors=jnp.asarray(vec),
+        n=jnp.int32(7),
+        fallen=jnp.int32(3),
+        collided=jnp.int32(4),
+        far=jnp.int32(5),
+        goal=jnp.int32(6),
+        goal_vector=jnp.full(d, 0.9),
+        ordinary=jnp.asarray([True] * 3 + [False] * 7),
+    )
+    x = np.zeros((1, d), np.float32)
+    x[0, 5] = 0.8  # far from every state
+    assert int(mapper.map_states(table, grid, jnp.asarray(x))[0]) == 5
+    new_vec = np.asarray(grid.discretize(jnp.asarray(x)))
+    grown, ids = mapper.add_states(table, new_vec)
+    assert ids.tolist() == [7] and int(grown.n) == 8
+    assert int(mapper.map_states(grown, grid, jnp.asarray(x))[0]) == 7
+    assert int(grown.far) == 5  # special ids unchanged
+    with pytest.raises(ValueError, match="full"):
+        mapper.add_states(grown, np.zeros((3, d)))
+    q = qlearn.init(7, 4).at[2, 1].set(5.0)
+    q2 = qlearn.grow(q, 8)
+    assert q2.shape == (8, 4) and float(q2[2, 1]) == 5.0 and float(q2[7, 0]) == 10.0

@@ -1,14 +1,21 @@
-"""learn/: observation counts, tabular Q-learning and the nearest-state mapper.
+"""learn/: the pipe state space, tabular Q-learning, observation counts, runs.
 
-Built so far (the learn issue): `counts` (M in bounded memory, with overflow
-accounting), `qlearn` (pure Q init/update with averaged duplicates, ε-greedy,
-the reference schedule), `mapper` (grid discretizer and exact nearest-state
-mapping). Pipe generation, the learning loop and run directories come next.
+- `pipe`: the state-action pipe around the scripted stand-up (states.npz);
+- `mapper`: grid discretizer, exact nearest-state mapping, the growth hook;
+- `qlearn`: pure Q init/update (duplicates averaged), ε-greedy, the schedule;
+- `counts`: M(s, a, s') in bounded memory, with overflow accounting;
+- `loop`: batched lockstep episodes; `run`: run directories, checkpoints, resume.
 """
 
 from mjx_standup.learn.counts import Counts, add, merge, rescale
-from mjx_standup.learn.mapper import Grid, StateTable, default_cells, map_states
-from mjx_standup.learn.qlearn import QParams, epsilon_greedy, init, update
+from mjx_standup.learn.mapper import (
+    Grid,
+    StateTable,
+    add_states,
+    default_cells,
+    map_states,
+)
+from mjx_standup.learn.qlearn import QParams, epsilon_greedy, grow, init, update
 
 __all__ = [
     "Counts",
@@ -16,8 +23,10 @@ __all__ = [
     "QParams",
     "StateTable",
     "add",
+    "add_states",
     "default_cells",
     "epsilon_greedy",
+    "grow",
     "init",
     "map_states",
     "merge",

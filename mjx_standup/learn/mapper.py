@@ -127,3 +127,23 @@ def map_states(table: StateTable, grid: Grid, raw, outcome=None):
         sid = jnp.where(outcome == task.COLLIDED, table.collided, sid)
         sid = jnp.where(outcome == task.FALLEN, table.fallen, sid)
     return sid.astype(jnp.int32)
+
+
+def add_states(table: StateTable, vectors) -> tuple[StateTable, np.ndarray]:
+    """The state-space growth hook: `vectors` [K, D] (already discretized) become
+    ordinary states n..n+K−1 of a table with room for them; the special ids stay.
+    Returns the new table and the new ids. Raises ValueError when the capacity is
+    exhausted (load the table with a larger `capacity`)."""
+    vectors = np.asarray(vectors, np.float32).reshape(-1, table.vectors.shape[1])
+    n, k = int(table.n), vectors.shape[0]
+    cap = table.vectors.shape[0]
+    if n + k > cap:
+        raise ValueError(f"state table full: {n} + {k} states > capacity {cap}")
+    ids = np.arange(n, n + k)
+    new = dataclasses.replace(
+        table,
+        vectors=table.vectors.at[n : n + k].set(vectors),
+        n=jnp.int32(n + k),
+        ordinary=table.ordinary.at[n : n + k].set(True),
+    )
+    return new, ids

@@ -105,3 +105,11 @@ def epsilon_greedy(key, q_rows, epsilon, allowed=None):
     random = jax.random.categorical(k_random, logits, axis=1)
     explore = jax.random.uniform(k_explore, (b,)) < epsilon
     return jnp.where(explore, random, greedy).astype(jnp.int32)
+
+
+def grow(q: jax.Array, n_states: int, value: float = Q_INIT) -> jax.Array:
+    """Q with rows added (constant `value`) up to n_states; existing rows kept."""
+    extra = n_states - q.shape[0]
+    if extra < 0:
+        raise ValueError(f"cannot shrink Q from {q.shape[0]} to {n_states} states")
+    return jnp.concatenate([q, jnp.full((extra, q.shape[1]), value, q.dtype)])
