@@ -121,6 +121,8 @@ def cmd_learn(args) -> int:
         v = getattr(args, name)
         if v is not None:
             values[name] = v
+    if args.step_reward is not None:
+        values["rewards"] = loop.Rewards(step=args.step_reward)
     cfg = loop.LearnConfig(**values)
     try:
         cfg.validate()
@@ -200,6 +202,12 @@ def add_commands(sub) -> None:
     r.add_argument("--batch", type=int, help="robots in lockstep")
     r.add_argument("--max-steps", type=int, dest="max_steps")
     r.add_argument("--seed", type=int)
+    r.add_argument(
+        "--step-reward",
+        type=float,
+        dest="step_reward",
+        help="reward of an ordinary step (paper +1, the reference −1)",
+    )
     r.add_argument("--resume", action="store_true", help="continue RUN")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_learn)
