@@ -9,6 +9,10 @@ def pytest_addoption(parser):
     parser.addoption("--heavy", action="store_true", help="run paper-scale tests")
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "heavy: paper-scale test (run with --heavy)")
+
+
 def pytest_collection_modifyitems(config, items):
     if config.getoption("--heavy"):
         return

@@ -172,3 +172,21 @@ def test_bad_arguments_are_clear():
         reach(m, m.mask("win"), epsilon=0)
     with pytest.raises(KeyError, match="no label 'nope'"):
         m.mask("nope")
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("self_loop", [0, 1500])
+def test_paper_size_pipe_agrees_with_storm(self_loop):
+    """The benchmark's DTMCs (17,618 states, ~422K transitions), every state."""
+    pytest.importorskip("stormpy")
+    from mjx_standup.verify.storm import storm_reach
+    from sweeps.pipe_dtmc import pipe_model
+
+    model, w, _ = pipe_model(self_loop=self_loop)
+    dtmc = model.dtmc(w)
+    target = model.mask(["fallen", "collided", "far"])
+    ours = reach(dtmc, target)[0]
+    theirs = storm_reach(dtmc, target)
+    # Storm's default engine is not sound: allow its own relative 1e-6 as well.
+    tol = ours.bound + 2e-6 * np.maximum(theirs, 1e-300) + 1e-12
+    assert np.all(np.abs(ours.values - theirs) <= tol)
