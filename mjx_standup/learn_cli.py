@@ -56,6 +56,10 @@ def cmd_statespace(args) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     states = os.path.join(args.out, "states.npz")
+    if os.path.exists(os.path.join(args.out, "checkpoint.npz")):
+        raise UserError(
+            f"{args.out} holds a learning run on its states; use a new directory"
+        )
     if os.path.exists(states) and not args.force:
         raise UserError(f"{states} exists (use --force to replace it)")
     if os.path.exists(args.out) and not os.path.isdir(args.out):

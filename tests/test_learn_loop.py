@@ -78,6 +78,8 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(
     assert len(metrics(run)) == 1
     with pytest.raises(R.RunError, match="--resume"):
         R.learn(run, CFG, env=env)  # a new run would overwrite it
+    with open(os.path.join(run, "metrics.jsonl"), "a") as f:
+        f.write('{"batch": 1, "episo')  # a line cut short by the interruption
     R.learn(run, CFG, env=env, resume=True)
     for name in ("q.npy",):
         np.testing.assert_array_equal(

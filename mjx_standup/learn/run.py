@@ -86,10 +86,18 @@ def _load_checkpoint(run, cfg: loop.LearnConfig):
 
 
 def _trim_metrics(path, batches):
+    """Keep the metrics lines of checkpointed batches; a line cut short by the
+    interruption is dropped with the rest (it is written again)."""
     if not os.path.exists(path):
         return
+    lines = []
     with open(path) as f:
-        lines = [ln for ln in f if ln.strip() and json.loads(ln)["batch"] < batches]
+        for ln in f:
+            try:
+                if json.loads(ln)["batch"] < batches:
+                    lines.append(ln if ln.endswith("\n") else ln + "\n")
+            except (ValueError, KeyError, TypeError):
+                continue
     _atomic(path, lambda f: f.write("".join(lines).encode()))
 
 
