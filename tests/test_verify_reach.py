@@ -174,7 +174,6 @@ def test_bad_arguments_are_clear():
         m.mask("nope")
 
 
-@pytest.mark.heavy
 @pytest.mark.parametrize("self_loop", [0, 1500])
 def test_paper_size_pipe_agrees_with_storm(self_loop):
     """The benchmark's DTMCs (17,618 states, ~422K transitions), every state."""
