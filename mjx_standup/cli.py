@@ -214,7 +214,6 @@ def _run_model(run: str, tau: float):
 def cmd_repair(args) -> int:
     from mjx_standup.verify.dtmc import ChoiceModel
     from mjx_standup.verify.explicit import read_lab, read_mdp_tra
-    from mjx_standup.verify.repair import optimal_bound, repair
 
     if os.path.isdir(args.model):
         return _repair_run(args)
@@ -244,58 +243,45 @@ def cmd_repair(args) -> int:
     else:  # uniform over each state's choices
         per = np.bincount(mdp.choice_state, minlength=mdp.n_states)
         w = 1.0 / per[mdp.choice_state]
-    res = repair(
-        model,
-        w,
-        bound=args.bound,
-        deltas=args.deltas,
-        mode=args.mode,
-        improve_eps=args.epsilon,
-        unsafe=unsafe,
-    )
-    out = {
-        "before": res.before,
-        "after": res.after,
-        "bound": args.bound,
-        "bound_reached": res.bound_reached,
-        "reason": res.reason,
-        "sweeps": res.sweeps,
-        "trace": res.trace.tolist(),
-        "seconds": res.seconds,
-    }
-    if args.optimal and "goal" in labels:
-        opt = optimal_bound(model, unsafe=unsafe)
-        out["optimal_failure"] = opt.failure
-    if args.out:
+
+    def write_csv(weights):
+        if not args.out:
+            return None
         tmp = f"{args.out}.tmp{os.getpid()}"
         with open(tmp, "w") as f:
             f.write("state,choice,probability\n")
-            for s, c, p in zip(mdp.choice_state, mdp.choice_local, res.weights):
-                f.write(f"{s},{c},{p!r}\n")
+            for s, c, p in zip(mdp.choice_state, mdp.choice_local, weights):
+                f.write(f"{s},{c},{float(p)!r}\n")
         os.replace(tmp, args.out)
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(
-        f"P(F {'|'.join(unsafe)}) from init: {res.before:.6g} -> {res.after:.6g} "
-        f"after {res.sweeps} sweeps ({res.reason}; λ = {args.bound:g} "
-        f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
-    )
-    if "optimal_failure" in out:
-        print(
-            "best any policy can do on this model: "
-            f"P(fail) = {out['optimal_failure']:.6g}"
-        )
-    if args.out:
-        print(f"repaired policy written to {args.out}")
-    return 0
+        return args.out
+
+    optimal = args.optimal and "goal" in labels
+    return _repair_and_report(args, model, w, unsafe, {}, None, write_csv, optimal)
 
 
 def _repair_run(args) -> int:
+    model, w, _, write = _run_model(args.model, args.tau)
+    unsafe = [u for u in args.unsafe.split(",") if u]
+    path = args.out or os.path.join(args.model, "policy_repaired.npz")
+
+    def write_npz(weights):
+        write(path, weights)
+        return path
+
+    extra = {"run": args.model, "states": model.n_states, "choices": model.n_choices}
+    header = (
+        f"{args.model}: {model.n_states} states, {model.n_choices} state-action "
+        f"choices (σ from Q, τ = {args.tau:g})"
+    )
+    return _repair_and_report(
+        args, model, w, unsafe, extra, header, write_npz, args.optimal
+    )
+
+
+def _repair_and_report(args, model, w, unsafe, extra, header, write, optimal) -> int:
+    """Repair, write the policy (`write` returns its path or None), report."""
     from mjx_standup.verify.repair import optimal_bound, repair
 
-    model, w, labels, write = _run_model(args.model, args.tau)
-    unsafe = [u for u in args.unsafe.split(",") if u]
     res = repair(
         model,
         w,
@@ -305,30 +291,28 @@ def _repair_run(args) -> int:
         improve_eps=args.epsilon,
         unsafe=unsafe,
     )
-    out_path = args.out or os.path.join(args.model, "policy_repaired.npz")
-    write(out_path, res.weights)
-    out = {
-        "run": args.model,
-        "states": model.n_states,
-        "choices": model.n_choices,
-        "before": res.before,
-        "after": res.after,
-        "bound": args.bound,
-        "bound_reached": res.bound_reached,
-        "reason": res.reason,
-        "sweeps": res.sweeps,
-        "trace": res.trace.tolist(),
-        "seconds": res.seconds,
-        "policy": out_path,
-    }
-    if args.optimal:
+    out = dict(
+        extra,
+        before=res.before,
+        after=res.after,
+        bound=args.bound,
+        bound_reached=res.bound_reached,
+        reason=res.reason,
+        sweeps=res.sweeps,
+        trace=res.trace.tolist(),
+        seconds=res.seconds,
+    )
+    if optimal:
         out["optimal_failure"] = optimal_bound(model, unsafe=unsafe).failure
+    written = write(res.weights)
+    if written:
+        out["policy"] = written
     if args.json:
         print(json.dumps(out))
         return 0
+    if header:
+        print(header)
     print(
-        f"{args.model}: {model.n_states} states, {model.n_choices} state-action "
-        f"choices (σ from Q, τ = {args.tau:g})\n"
         f"P(F {'|'.join(unsafe)}) from init: {res.before:.6g} -> {res.after:.6g} "
         f"after {res.sweeps} sweeps ({res.reason}; λ = {args.bound:g} "
         f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
@@ -336,7 +320,8 @@ def _repair_run(args) -> int:
     if "optimal_failure" in out:
         best = out["optimal_failure"]
         print(f"best any policy can do on this model: P(fail) = {best:.6g}")
-    print(f"repaired policy written to {out_path}")
+    if written:
+        print(f"repaired policy written to {written}")
     return 0
 
 

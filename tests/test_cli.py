@@ -121,3 +121,21 @@ def test_statespace_writes_a_run_and_never_overwrites_it(tmp_path):
     again = cli("statespace", "--out", str(run))
     assert_one_line_error(again, "exists", "--force")
     assert (run / "states.npz").read_bytes() == before
+
+
+def test_repair_writes_a_policy_csv_that_reads_back(tmp_path):
+    mdp, lab = (os.path.join(EXAMPLES, f) for f in ("pipe300_mdp.tra", "pipe300.lab"))
+    policy = os.path.join(EXAMPLES, "pipe300_policy.csv")
+    out = tmp_path / "repaired.csv"
+    first = cli("repair", mdp, lab, "--policy", policy, "--out", str(out), "--json")
+    assert first.returncode == 0, first.stderr
+    res = json.loads(first.stdout)
+    assert res["after"] < res["before"] and res["policy"] == str(out)
+    rows = out.read_text().splitlines()
+    assert rows[0] == "state,choice,probability"
+    probs = np.array([float(r.split(",")[2]) for r in rows[1:]])
+    assert np.all((probs >= 0) & (probs <= 1))
+    # Starting from the repaired policy, x(init) starts where the repair ended.
+    again = cli("repair", mdp, lab, "--policy", str(out), "--json")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["before"] == pytest.approx(res["after"], abs=1e-8)
