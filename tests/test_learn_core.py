@@ -185,7 +185,7 @@ def test_map_states_rules():
         far=jnp.int32(6),
         goal=jnp.int32(7),
         goal_vector=jnp.asarray(goal),
-        ordinary=jnp.asarray([True, True] + [False] * 6),
+        ordinary=jnp.asarray([True, True] + [False] * 6),  # rows 2, 3 unsearched
     )
     raw = np.zeros((6, d), np.float32)
     raw[0, 0] = 0.52  # near state 0 (rounds to 0.5)
@@ -227,18 +227,9 @@ def test_nearest_is_exact_between_grid_neighbours():
 def test_growth_hook_adds_states_the_mapper_then_finds():
     d = 25
     grid = mapper.Grid(jnp.full(d, -1.0), jnp.full(d, 1.0), jnp.full(d, 20.0))
-    vec = np.zeros((10, d), np.float32)  # capacity 10: 3 ordinary + 4 special used
+    vec = np.zeros((7, d), np.float32)  # 3 ordinary + 4 special, capacity 10
     vec[1, 0], vec[2, 0] = 0.5, -0.5
-    table = mapper.StateTable(
-        vectors=jnp.asarray(vec),
-        n=jnp.int32(7),
-        fallen=jnp.int32(3),
-        collided=jnp.int32(4),
-        far=jnp.int32(5),
-        goal=jnp.int32(6),
-        goal_vector=jnp.full(d, 0.9),
-        ordinary=jnp.asarray([True] * 3 + [False] * 7),
-    )
+    table = mapper.StateTable.build(vec, (3, 4, 5, 6), np.full(d, 0.9), capacity=10)
     x = np.zeros((1, d), np.float32)
     x[0, 5] = 0.8  # far from every state
     assert int(mapper.map_states(table, grid, jnp.asarray(x))[0]) == 5

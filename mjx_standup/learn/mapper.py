@@ -60,6 +60,29 @@ class StateTable:
     goal_vector: jax.Array  # [D] float32, the goal state's (discretized) vector
     ordinary: jax.Array  # [C] bool, rows that the nearest-state search may return
 
+    @classmethod
+    def build(cls, vectors, special, goal_vector, capacity=None) -> StateTable:
+        """A table of the rows `vectors` [n, D] (room for `capacity` rows), whose
+        rows `special` = (fallen, collided, far, goal) are not searched."""
+        vectors = np.asarray(vectors, np.float32)
+        n = vectors.shape[0]
+        cap = max(capacity or n, n)
+        padded = np.zeros((cap, vectors.shape[1]), np.float32)
+        padded[:n] = vectors
+        ordinary = np.arange(cap) < n
+        ordinary[np.asarray(special)] = False
+        fallen, collided, far, goal = (jnp.int32(i) for i in special)
+        return cls(
+            vectors=jnp.asarray(padded),
+            n=jnp.int32(n),
+            fallen=fallen,
+            collided=collided,
+            far=far,
+            goal=goal,
+            goal_vector=jnp.asarray(goal_vector, jnp.float32),
+            ordinary=jnp.asarray(ordinary),
+        )
+
 
 def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
     """(index, distance) of the nearest usable row for each x [B, D].

@@ -169,18 +169,7 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     n_ord = uniq.shape[0]
     vectors = np.concatenate([uniq, np.zeros((4, uniq.shape[1]), np.float32)])
     vectors[n_ord + 3] = goal_vec
-    ordinary = np.zeros(n_ord + 4, bool)
-    ordinary[:n_ord] = True
-    table = StateTable(
-        vectors=jnp.asarray(vectors, jnp.float32),
-        n=jnp.int32(n_ord + 4),
-        fallen=jnp.int32(n_ord),
-        collided=jnp.int32(n_ord + 1),
-        far=jnp.int32(n_ord + 2),
-        goal=jnp.int32(n_ord + 3),
-        goal_vector=jnp.asarray(goal_vec, jnp.float32),
-        ordinary=jnp.asarray(ordinary),
-    )
+    table = StateTable.build(vectors, range(n_ord, n_ord + 4), goal_vec)
     return Pipe(
         table=table,
         grid=grid,
@@ -240,24 +229,6 @@ def save(pipe: Pipe, path) -> None:
 def load(path, capacity: int | None = None) -> tuple[StateTable, Grid, int]:
     """(table, grid, init) from states.npz; `capacity` leaves room to grow."""
     with np.load(path, allow_pickle=False) as z:
-        vec = z["vectors"]
-        special = z["special"]
-        n = vec.shape[0]
-        cap = max(capacity or n, n)
-        vectors = np.zeros((cap, vec.shape[1]), np.float32)
-        vectors[:n] = vec
-        ordinary = np.zeros(cap, bool)
-        ordinary[:n] = True
-        ordinary[special] = False
-        table = StateTable(
-            vectors=jnp.asarray(vectors),
-            n=jnp.int32(n),
-            fallen=jnp.int32(special[0]),
-            collided=jnp.int32(special[1]),
-            far=jnp.int32(special[2]),
-            goal=jnp.int32(special[3]),
-            goal_vector=jnp.asarray(z["goal_vector"]),
-            ordinary=jnp.asarray(ordinary),
-        )
+        table = StateTable.build(z["vectors"], z["special"], z["goal_vector"], capacity)
         grid = Grid(jnp.asarray(z["lo"]), jnp.asarray(z["hi"]), jnp.asarray(z["cells"]))
         return table, grid, int(z["init"])
