@@ -183,7 +183,12 @@ def _read_policy(path: str, mdp) -> np.ndarray:
 def _run_model(run: str, tau: float):
     """(model, weights, labels, writer) for a learning run directory: σ from q.npy by
     the reference's softmax, the model from counts.npz (verify.build_choice_model)."""
-    from mjx_standup.verify.dtmc import SpecialStates, build_choice_model, policy_from_q
+    from mjx_standup.verify.dtmc import (
+        SpecialStates,
+        build_choice_model,
+        policy_from_q,
+        tried_from_counts,
+    )
 
     files = {n: os.path.join(run, n) for n in ("states.npz", "q.npy", "counts.npz")}
     for path in files.values():
@@ -195,7 +200,12 @@ def _run_model(run: str, tau: float):
     q = np.load(files["q.npy"], allow_pickle=False)
     with np.load(files["counts.npz"], allow_pickle=False) as z:
         counts = (z["s"], z["a"], z["s_next"], z["n"])
-    policy = policy_from_q(q, tau=tau, terminal=[fallen, collided, far, goal])
+    policy = policy_from_q(
+        q,
+        tau=tau,
+        terminal=[fallen, collided, far, goal],
+        tried=tried_from_counts(counts, q.shape),
+    )
     model, w = build_choice_model(policy, counts, special)
 
     def write(path, weights):
@@ -333,6 +343,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mjx-standup",
         description="Learn, verify and repair a humanoid stand-up (MuJoCo MJX).",
     )
+    p.add_argument(
+        "--dtype",
+        choices=["float64", "float32"],
+        default=os.environ.get("MJX_STANDUP_DTYPE", "float64"),
+        help="simulator floats (default float64, or $MJX_STANDUP_DTYPE)",
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     c = sub.add_parser("check", help="P(F label) of a DTMC in Storm's explicit format")
@@ -397,17 +413,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_repair)
 
-    from mjx_standup import learn_cli, sim_cli
+    from mjx_standup import learn_cli, monitor_cli, sim_cli
 
     sim_cli.add_commands(sub)
     learn_cli.add_commands(sub)
+    monitor_cli.add_commands(sub)
     return p
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from mjx_standup import set_dtype
     from mjx_standup.verify.explicit import ModelFileError
+
+    try:
+        set_dtype(args.dtype)
+    except ValueError as e:
+        print(f"mjx-standup: error: {e}", file=sys.stderr)
+        return 2
 
     try:
         return int(args.func(args) or 0)

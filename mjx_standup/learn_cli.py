@@ -110,7 +110,14 @@ def cmd_statespace(args) -> int:
 
 
 LEARN_PRESETS = {
-    "tiny": dict(episodes=64, batch=16, max_steps=16, counts_capacity=1 << 16),
+    # The demo's: noise-free like the tiny pipe, a few minutes on the 2-core CPU.
+    "tiny": dict(
+        episodes=96,
+        batch=16,
+        max_steps=16,
+        joint_noise_deg=0.0,
+        counts_capacity=1 << 16,
+    ),
     "paper": dict(episodes=100_000, batch=4096, max_steps=30),
 }
 
@@ -125,6 +132,8 @@ def cmd_learn(args) -> int:
         v = getattr(args, name)
         if v is not None:
             values[name] = v
+    if args.noise is not None:
+        values["joint_noise_deg"] = args.noise
     if args.step_reward is not None:
         values["rewards"] = loop.Rewards(step=args.step_reward)
     cfg = loop.LearnConfig(**values)
@@ -206,6 +215,9 @@ def add_commands(sub) -> None:
     r.add_argument("--batch", type=int, help="robots in lockstep")
     r.add_argument("--max-steps", type=int, dest="max_steps")
     r.add_argument("--seed", type=int)
+    r.add_argument(
+        "--noise", type=float, help="initial joint noise of every episode, degrees"
+    )
     r.add_argument(
         "--step-reward",
         type=float,

@@ -40,7 +40,11 @@ def main(argv=None):
     ap.add_argument("--batches", type=int, default=3)
     ap.add_argument("--max-steps", type=int, default=30, dest="max_steps")
     ap.add_argument("--out")
+    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     args = ap.parse_args(argv)
+    from mjx_standup import set_dtype
+
+    set_dtype(args.dtype)
     ids = np.arange(C.N_INCREMENT_ACTIONS)
     ids = ids[ids != C.NULL_ACTION][: args.actions]
     env = StandupEnv()

@@ -115,7 +115,11 @@ def main(argv=None):
     ap.add_argument("--backends", default="mjx,mujoco")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--out")
+    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     args = ap.parse_args(argv)
+    from mjx_standup import set_dtype
+
+    set_dtype(args.dtype)
     actions = list(SCRIPTED)
     rows = []
     info = dict(
@@ -126,6 +130,7 @@ def main(argv=None):
         jax=jax.__version__,
         mujoco=mujoco.__version__,
         actions=len(actions),
+        dtype=args.dtype,
     )
     for b in (int(x) for x in args.batch.split(",")):
         row = dict(batch=b)

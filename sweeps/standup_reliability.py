@@ -94,7 +94,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--processes", type=int, default=mp.cpu_count())
     ap.add_argument("--out")
+    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     args = ap.parse_args(argv)
+    from mjx_standup import set_dtype
+
+    set_dtype(args.dtype)
     rng = np.random.default_rng(args.seed)
     frictions = rng.uniform(1 - args.friction, 1 + args.friction, args.robots)
     seeds = rng.integers(0, 2**31 - 1, args.robots)

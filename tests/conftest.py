@@ -1,11 +1,61 @@
-"""Shared fixtures: Storm's example files."""
+"""Shared fixtures: Storm's example files, one MJX environment, a tiny learned run.
+
+The suite runs in float64, the command line's default (mjx_standup.set_dtype).
+"""
 
 import os
 
 import pytest
+
+from mjx_standup import set_dtype
+
+set_dtype(os.environ.get("MJX_STANDUP_DTYPE", "float64"))
 
 
 @pytest.fixture(scope="session")
 def storm_files():
     stormpy = pytest.importorskip("stormpy")
     return os.path.join(os.path.dirname(stormpy.__file__), "examples", "files")
+
+
+# One MJX environment and one tiny learned run for the whole session: MJX compiles
+# slowly on a CPU, and jitted programs are cached per environment.
+@pytest.fixture(scope="session")
+def mjx_env():
+    from mjx_standup.sim.env import StandupEnv
+
+    return StandupEnv()
+
+
+@pytest.fixture(scope="session")
+def learn_cfg():
+    from mjx_standup.learn import loop
+
+    return loop.LearnConfig(
+        episodes=12, batch=4, max_steps=6, counts_capacity=4096, checkpoint_every=1
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_states(mjx_env, tmp_path_factory):
+    """states.npz of a 3-prefix pipe (4 actions, one repetition)."""
+    from mjx_standup.learn import pipe
+
+    cfg = pipe.PipeConfig(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
+    path = tmp_path_factory.mktemp("pipe") / "states.npz"
+    pipe.save(pipe.generate(cfg, mjx_env), path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def learned_run(mjx_env, tiny_states, learn_cfg, tmp_path_factory):
+    """A finished learning run on `tiny_states` (never modified by tests)."""
+    import shutil
+
+    from mjx_standup.learn import run as R
+
+    d = tmp_path_factory.mktemp("full") / "run"
+    d.mkdir()
+    shutil.copy(tiny_states, d / "states.npz")
+    R.learn(str(d), learn_cfg, env=mjx_env)
+    return str(d)

@@ -75,6 +75,32 @@ def test_q_learning_converges_to_closed_form_q_star_on_a_chain():
     np.testing.assert_allclose(np.asarray(q)[: n - 1, 0], left, rtol=1e-6)
 
 
+def test_warm_replay_runs_backwards_so_one_pass_covers_the_trajectory():
+    """Scripted replay (α = 1): two robots record the chain 0→1→2→3→goal(4) with
+    +1 steps and 1000 at the goal; robot 1 stopped after two steps (padding).
+    One backwards pass gives the closed-form values along the whole chain."""
+    from mjx_standup.learn.loop import _replay
+
+    steps, b = 4, 2
+    s = np.array([[0, 0], [1, 1], [2, 2], [3, 3]], np.int32)
+    a = np.full((steps, b), 7, np.int32)
+    s2 = s + 1
+    r = np.array([[1, 1], [1, 1], [1, 1], [1000, 1000]], np.float32)
+    done = np.zeros((steps, b), bool)
+    done[3] = True
+    valid = np.ones((steps, b), bool)
+    valid[2:, 1] = False
+    rec = tuple(jnp.asarray(x) for x in (s, a, r, s2, done, valid, done))
+    q0 = qlearn.init(5, 10)
+    q = np.asarray(_replay(q0, rec, jnp.float32(0.9), 1))
+    want = [1 + 0.9 * (1 + 0.9 * (1 + 0.9 * 1000)), 1 + 0.9 * (1 + 0.9 * 1000)]
+    want += [1 + 0.9 * 1000, 1000]
+    np.testing.assert_allclose(q[:4, 7], want, rtol=1e-6)
+    assert np.all(np.delete(q, 7, axis=1) == 10) and np.all(q[4] == 10)
+    # More passes change nothing once the values are exact.
+    np.testing.assert_array_equal(np.asarray(_replay(q0, rec, jnp.float32(0.9), 5)), q)
+
+
 def test_epsilon_greedy_statistics():
     b, n_a, eps = 40_000, 6, 0.3
     q_rows = jnp.tile(jnp.arange(n_a, dtype=jnp.float32), (b, 1))  # greedy: 5

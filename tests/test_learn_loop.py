@@ -8,27 +8,9 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_standup.learn import loop, pipe
+from mjx_standup.learn import loop
 from mjx_standup.learn import run as R
 from mjx_standup.learn.qlearn import Q_INIT
-from mjx_standup.sim.env import StandupEnv
-
-CFG = loop.LearnConfig(
-    episodes=12, batch=4, max_steps=6, counts_capacity=4096, checkpoint_every=1
-)
-
-
-@pytest.fixture(scope="module")
-def env():
-    return StandupEnv()
-
-
-@pytest.fixture(scope="module")
-def states(env, tmp_path_factory):
-    cfg = pipe.PipeConfig(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
-    path = tmp_path_factory.mktemp("pipe") / "states.npz"
-    pipe.save(pipe.generate(cfg, env), path)
-    return path
 
 
 def new_run(tmp_path, states, name):
@@ -46,60 +28,59 @@ def metrics(run):
     return lines
 
 
-@pytest.fixture(scope="module")
-def full_run(env, states, tmp_path_factory):
-    run = new_run(tmp_path_factory.mktemp("full"), states, "run")
-    R.learn(run, CFG, env=env)
-    return run
-
-
-def test_run_files_and_the_q_counts_invariant(full_run):
-    q = np.load(os.path.join(full_run, "q.npy"), allow_pickle=False)
-    with np.load(os.path.join(full_run, "counts.npz"), allow_pickle=False) as z:
+def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg):
+    q = np.load(os.path.join(learned_run, "q.npy"), allow_pickle=False)
+    with np.load(os.path.join(learned_run, "counts.npz"), allow_pickle=False) as z:
         s, a, s2, n = z["s"], z["a"], z["s_next"], z["n"]
         assert float(z["overflow"]) == 0
-    lines = metrics(full_run)
+    lines = metrics(learned_run)
     assert [ln["batch"] for ln in lines] == [0, 1, 2]
-    assert all(sum(ln["outcomes"].values()) == CFG.batch for ln in lines)
+    assert all(sum(ln["outcomes"].values()) == learn_cfg.batch for ln in lines)
     assert lines[1]["epsilon"] == pytest.approx(0.15 * 0.999)
     assert np.all(n >= 1) and np.all((s < q.shape[0]) & (s2 < q.shape[0]))
-    # Q moved away from its initial value exactly where a transition was counted.
+    # Q moved away from its initial value only where a transition was counted; a
+    # counted pair whose Q still reads 10 is the fixed point 1 + 0.9·10 = 10 (every
+    # successor's max was 10), which is why σ reads "tried" from the counts.
     changed = set(zip(*np.nonzero(q != Q_INIT)))
-    assert changed == set(zip(s.tolist(), a.tolist()))
-    config = json.load(open(os.path.join(full_run, "config.json")))
+    counted = set(zip(s.tolist(), a.tolist()))
+    assert changed <= counted and len(changed) > 0
+    for si, ai in counted - changed:
+        nxt = s2[(s == si) & (a == ai)]
+        assert np.all(q[nxt].max(axis=1) == Q_INIT)
+    config = json.load(open(os.path.join(learned_run, "config.json")))
     assert config["learn"]["seed"] == 0 and config["learn"]["batch"] == 4
 
 
 def test_resume_after_interruption_equals_an_uninterrupted_run(
-    env, states, full_run, tmp_path
+    mjx_env, tiny_states, learn_cfg, learned_run, tmp_path
 ):
-    run = new_run(tmp_path, states, "interrupted")
-    R.learn(run, CFG, env=env, stop_after=1)  # "killed" after one batch
+    run = new_run(tmp_path, tiny_states, "interrupted")
+    R.learn(run, learn_cfg, env=mjx_env, stop_after=1)  # "killed" after one batch
     assert len(metrics(run)) == 1
     with pytest.raises(R.RunError, match="--resume"):
-        R.learn(run, CFG, env=env)  # a new run would overwrite it
+        R.learn(run, learn_cfg, env=mjx_env)  # a new run would overwrite it
     with open(os.path.join(run, "metrics.jsonl"), "a") as f:
         f.write('{"batch": 1, "episo')  # a line cut short by the interruption
-    R.learn(run, CFG, env=env, resume=True)
+    R.learn(run, learn_cfg, env=mjx_env, resume=True)
     for name in ("q.npy",):
         np.testing.assert_array_equal(
-            np.load(os.path.join(run, name)), np.load(os.path.join(full_run, name))
+            np.load(os.path.join(run, name)), np.load(os.path.join(learned_run, name))
         )
     with (
         np.load(os.path.join(run, "counts.npz")) as a,
-        np.load(os.path.join(full_run, "counts.npz")) as b,
+        np.load(os.path.join(learned_run, "counts.npz")) as b,
     ):
         for k in ("s", "a", "s_next", "n"):
             np.testing.assert_array_equal(a[k], b[k])
-    assert metrics(run) == metrics(full_run)
+    assert metrics(run) == metrics(learned_run)
 
 
-def test_resume_needs_a_checkpoint(env, states, tmp_path):
-    run = new_run(tmp_path, states, "fresh")
+def test_resume_needs_a_checkpoint(mjx_env, tiny_states, learn_cfg, tmp_path):
+    run = new_run(tmp_path, tiny_states, "fresh")
     with pytest.raises(R.RunError, match="nothing to resume"):
-        R.learn(run, CFG, env=env, resume=True)
+        R.learn(run, learn_cfg, env=mjx_env, resume=True)
     with pytest.raises(R.RunError, match="statespace"):
-        R.learn(str(tmp_path / "missing"), CFG, env=env)
+        R.learn(str(tmp_path / "missing"), learn_cfg, env=mjx_env)
 
 
 def test_prefix_start_distribution():
@@ -108,16 +89,21 @@ def test_prefix_start_distribution():
     assert p[0] == pytest.approx(13 / 91) and p[12] == pytest.approx(1 / 91)
 
 
-def test_repair_reads_a_learning_run(full_run):
+def test_repair_reads_a_learning_run(learned_run):
     """`mjx-standup repair RUN`: σ from q.npy, the model from counts.npz."""
     import subprocess
     import sys
 
-    from mjx_standup.verify.dtmc import SpecialStates, build_choice_model, policy_from_q
+    from mjx_standup.verify.dtmc import (
+        SpecialStates,
+        build_choice_model,
+        policy_from_q,
+        tried_from_counts,
+    )
     from mjx_standup.verify.reach import reach
 
     out = subprocess.run(
-        [sys.executable, "-m", "mjx_standup.cli", "repair", full_run, "--json"],
+        [sys.executable, "-m", "mjx_standup.cli", "repair", learned_run, "--json"],
         capture_output=True,
         text=True,
     )
@@ -129,14 +115,15 @@ def test_repair_reads_a_learning_run(full_run):
         sums = np.bincount(z["state"], weights=z["probability"])
     assert np.allclose(sums[sums > 0], 1.0)
     # `before` is P(F unsafe) of σ = softmax(Q / 10) on the counted model.
-    with np.load(os.path.join(full_run, "states.npz")) as z:
+    with np.load(os.path.join(learned_run, "states.npz")) as z:
         f, c, far, g = (int(x) for x in z["special"])
         special = SpecialStates(int(z["init"]), f, c, far, g)
-    q = np.load(os.path.join(full_run, "q.npy"))
-    with np.load(os.path.join(full_run, "counts.npz")) as z:
+    q = np.load(os.path.join(learned_run, "q.npy"))
+    with np.load(os.path.join(learned_run, "counts.npz")) as z:
         counts = (z["s"], z["a"], z["s_next"], z["n"])
+    tried = tried_from_counts(counts, q.shape)
     model, w = build_choice_model(
-        policy_from_q(q, 10.0, terminal=[f, c, far, g]), counts, special
+        policy_from_q(q, 10.0, terminal=[f, c, far, g], tried=tried), counts, special
     )
     dtmc = model.dtmc(w)
     x = reach(dtmc, dtmc.mask(["fallen", "collided", "far"]))[0]

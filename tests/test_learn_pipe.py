@@ -6,14 +6,13 @@ import numpy as np
 import pytest
 
 from mjx_standup.learn import mapper, pipe
-from mjx_standup.sim.env import StandupEnv
 
 CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579, 12), repetitions=2, seed=3)
 
 
 @pytest.fixture(scope="module")
-def env():
-    return StandupEnv()
+def env(mjx_env):
+    return mjx_env
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ from mjx_standup.verify.dtmc import (
     build_choice_model,
     build_dtmc,
     policy_from_q,
+    tried_from_counts,
 )
 from mjx_standup.verify.reach import reach
 from mjx_standup.verify.repair import optimal_bound, repair
@@ -33,6 +34,22 @@ def test_policy_from_q_softmax_argmax_and_untried():
     assert hard[0, 7] == 1.0 and hard[0].sum() == 1.0
     assert soft[1, RESET_ACTION] == 1.0 and soft[1].sum() == 1.0  # untried
     assert policy_from_q(q, terminal=[0])[0, RESET_ACTION] == 1.0
+
+
+def test_tried_from_counts_sees_actions_whose_q_is_back_at_ten():
+    # State 1 took action 9 once; its update landed on 10 (1 + 0.9·10): by the
+    # Q rule it is "untried" (reset), by the counts it is the one tried action.
+    q = np.full((3, 730), 10.0)
+    q[0, 5] = 20.0
+    counts = (np.array([0, 1]), np.array([5, 9]), np.array([1, 2]), np.array([2, 1]))
+    tried = tried_from_counts(counts, q.shape)
+    assert tried.sum() == 2 and tried[1, 9] and tried[0, 5]
+    assert policy_from_q(q)[1, RESET_ACTION] == 1.0
+    by_counts = policy_from_q(q, tried=tried)
+    assert by_counts[1, 9] == 1.0 and by_counts[0, 5] == 1.0
+    assert by_counts[2, RESET_ACTION] == 1.0
+    with pytest.raises(ValueError, match="shape"):
+        policy_from_q(q, tried=tried[:2])
 
 
 def test_pseudo_counts_unobserved_actions_and_terminal_rows():

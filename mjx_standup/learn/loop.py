@@ -39,8 +39,8 @@ from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.scripted import SCRIPTED
 
 # Episode end codes, per robot.
-CAP, GOAL, FALLEN, COLLIDED, FAR = 0, 1, 2, 3, 4
-END_NAMES = ("cap", "goal", "fallen", "collided", "far")
+CAP, GOAL, FALLEN, COLLIDED, FAR, RESET = 0, 1, 2, 3, 4, 5
+END_NAMES = ("cap", "goal", "fallen", "collided", "far", "reset")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +77,8 @@ class LearnConfig:
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if not self.joint_noise_deg >= 0:
+            raise ValueError(f"joint_noise_deg must be ≥ 0, got {self.joint_noise_deg}")
         if self.warm_passes < 0 or self.checkpoint_every < 1:
             raise ValueError("warm_passes must be ≥ 0 and checkpoint_every ≥ 1")
         if not (0 < self.alpha <= 1 and 0 <= self.gamma < 1 and 0 <= self.epsilon <= 1):
@@ -121,33 +123,50 @@ def _reward(code, rw: Rewards):
 
 @functools.lru_cache(maxsize=8)
 def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
-    """Jitted: (key, q, epsilon, table, grid, env params) -> transitions [T, B]."""
+    """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
+
+    One program serves learning and monitoring. Robot b uses its own key (reset,
+    prefix draw, action draws), its own EnvParams (faults and perturbations per
+    robot) and the action table `values[group[b]]` ([G, S, 730]):
+    `sample_mode` 0 picks ε-greedy actions on Q (the reset action excluded),
+    1 samples from a stochastic policy σ (rows are probabilities; choosing the
+    reset action, which σ gives a state with no tried action, ends the episode
+    with code RESET: that step is no observation and must not be counted).
+    """
     scripted = jnp.asarray(SCRIPTED, jnp.int32)
     n = len(SCRIPTED)
     probs = jnp.asarray(prefix_probabilities(n), jnp.float32)
-    reset = jax.vmap(env.reset, in_axes=(0, None))
-    step = jax.vmap(env.step, in_axes=(0, 0, None))
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
 
-    def run(key, q, epsilon, start_mode, table, grid, params):
-        k_reset, k_prefix, k_act = jax.random.split(key, 3)
-        state = reset(jax.random.split(k_reset, batch), params)
-        start = jax.random.choice(k_prefix, n, (batch,), p=probs)
+    def run(keys, values, group, epsilon, sample_mode, start_mode, table, grid, params):
+        sub = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+        k_reset, k_prefix, k_act = sub[:, 0], sub[:, 1], sub[:, 2]
+        state = reset(k_reset, params)
+        start = jax.vmap(lambda k: jax.random.choice(k, n, p=probs))(k_prefix)
         # start_mode 0: no prefix, 1: random prefix, 2: the whole scripted sequence.
         start = jnp.select([start_mode == 0, start_mode == 1], [0, start], n)
         sid = map_states(table, grid, state.obs, state.outcome)
         alive = jnp.ones(batch, bool)
-        allowed = jnp.ones((batch, q.shape[1]), bool).at[:, C.RESET_ACTION].set(False)
+        allowed = jnp.ones((batch, values.shape[2]), bool)
+        allowed = allowed.at[:, C.RESET_ACTION].set(False)
 
         def body(carry):
             state, sid, alive, t, rec = carry
-            greedy = qlearn.epsilon_greedy(
-                jax.random.fold_in(k_act, t), q[sid], epsilon, allowed
-            )
+            rows = values[group, sid]
+            k_t = jax.vmap(lambda k: jax.random.fold_in(k, t))(k_act)
+            greedy = jax.vmap(
+                lambda k, r, m: qlearn.epsilon_greedy(k, r[None], epsilon, m[None])[0]
+            )(k_t, rows, allowed)
+            logp = jnp.log(jnp.maximum(rows, 0.0))
+            sampled = jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
+            chosen = jnp.where(sample_mode == 1, sampled, greedy)
             follow = t < start
-            a = jnp.where(follow, scripted[jnp.minimum(t, n - 1)], greedy)
+            a = jnp.where(follow, scripted[jnp.minimum(t, n - 1)], chosen)
             nxt = step(state, a, params)
             sid2 = map_states(table, grid, nxt.obs, nxt.outcome)
-            code = _terminal_code(sid2, table)
+            is_reset = a == C.RESET_ACTION
+            code = jnp.where(is_reset, RESET, _terminal_code(sid2, table))
             done = code != CAP
             r = _reward(code, rewards)
             row = (sid, a, r, sid2, done, alive, code)
@@ -177,13 +196,63 @@ def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
     return jax.jit(run)
 
 
+def per_robot(params: EnvParams, batch: int) -> EnvParams:
+    """EnvParams with every leaf repeated along a leading batch axis."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params
+    )
+
+
+def play(
+    env,
+    keys,
+    values,
+    group,
+    params,
+    table,
+    grid,
+    *,
+    max_steps: int,
+    rewards: Rewards = Rewards(),
+    epsilon=0.0,
+    sample_mode: int = 0,
+    start_mode: int = 0,
+):
+    """Transitions (s, a, r, s', done, valid, end code), each [T, B], of B robots:
+    keys [B], values [G, S, 730], group [B], params per robot (`per_robot`)."""
+    batch = int(jnp.shape(group)[0])
+    fn = _episode_fn(env, batch, max_steps, rewards)
+    return fn(
+        keys,
+        values,
+        jnp.asarray(group, jnp.int32),
+        jnp.float32(epsilon),
+        jnp.int32(sample_mode),
+        jnp.int32(start_mode),
+        table,
+        grid,
+        params,
+    )
+
+
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
     """Transitions (s, a, r, s', done, valid, end code) of one batch, each [T, B]."""
-    fn = _episode_fn(env, cfg.batch, cfg.max_steps, cfg.rewards)
     params = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
     if start_mode is None:
         start_mode = 1 if cfg.prefix_starts else 0
-    return fn(key, q, jnp.float32(epsilon), jnp.int32(start_mode), table, grid, params)
+    return play(
+        env,
+        jax.random.split(key, cfg.batch),
+        q[None],
+        jnp.zeros(cfg.batch, jnp.int32),
+        per_robot(params, cfg.batch),
+        table,
+        grid,
+        max_steps=cfg.max_steps,
+        rewards=cfg.rewards,
+        epsilon=epsilon,
+        start_mode=start_mode,
+    )
 
 
 def episode_summary(rec) -> dict:
@@ -213,14 +282,30 @@ def learn_batch(env, cfg, key, q, counts: M.Counts, qp: qlearn.QParams, table, g
     return q, counts, qp.decayed(), episode_summary(rec)
 
 
+@functools.partial(jax.jit, static_argnames=("passes",))
+def _replay(q, rec, gamma, passes: int):
+    """`passes` replays of recorded episodes with α = 1, each backwards in time
+    (step T-1 first, the B robots of a step as one batched update)."""
+    s, a, r, s2, done, valid, _ = rec
+    steps = s.shape[0]
+
+    def one(i, q):
+        t = steps - 1 - (i % steps)
+        return qlearn.update(q, s[t], a[t], r[t], s2[t], done[t], 1.0, gamma, valid[t])
+
+    return jax.lax.fori_loop(0, passes * steps, one, q)
+
+
 def warm_start(env, cfg: LearnConfig, q, table, grid, key):
     """Q after replaying scripted trajectories with α = 1 (REFERENCE.md: recorded 50
     times, replayed 5 times), and those transitions for the counts. Here one batch
     of `cfg.batch` perturbed robots plays the whole scripted sequence (the same
     compiled program as learning; the first `max_steps` steps of it), replayed
-    `warm_passes` times."""
+    `warm_passes` times. Each replay runs backwards in time, so one pass carries
+    the goal reward along the whole trajectory (a forward or all-at-once replay
+    moves it one step per pass: 5 passes would leave the first steps of a
+    14-step stand-up at their initial value)."""
     rec = play_batch(env, cfg, key, q, 0.0, table, grid, start_mode=2)
-    s, a, r, s2, done, valid, _ = (x.reshape(-1) for x in rec)
-    for _ in range(cfg.warm_passes):
-        q = qlearn.update(q, s, a, r, s2, done, 1.0, cfg.gamma, valid=valid)
+    q = _replay(q, rec, jnp.float32(cfg.gamma), cfg.warm_passes)
+    s, a, _, s2, _, valid, _ = (x.reshape(-1) for x in rec)
     return q, (s, a, s2, valid)

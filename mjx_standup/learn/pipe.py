@@ -71,9 +71,14 @@ class PipeConfig:
 
 
 PRESETS = {
-    # A few minutes on the 2-core CPU: 2 prefixes x 6 actions x 2 repetitions.
+    # A few minutes on the 2-core CPU, and the demo's: every prefix x the scripted
+    # actions and four others (14 x 14), one unperturbed repetition, so that the
+    # noise-free episodes of the tiny learn and monitor presets stay in the pipe.
     "tiny": PipeConfig(
-        prefixes=2, actions=(475, 579, 337, 394, 12, 700), repetitions=2
+        actions=tuple(sorted(set(SCRIPTED) | {12, 121, 394, 700})),
+        repetitions=1,
+        joint_noise_deg=0.0,
+        friction_jitter=0.0,
     ),
     # The paper's scale (for a GPU): every prefix x 728 actions x 10 repetitions.
     "paper": PipeConfig(),

@@ -66,11 +66,11 @@ def _full_precision(fn):
 @dataclasses.dataclass(frozen=True)
 class EnvState:
     data: mjx.Data
-    obs: jax.Array  # [25] float32, the paper's observation (faults applied)
+    obs: jax.Array  # [25] the paper's observation (faults applied)
     outcome: jax.Array  # [] int32, task.RUNNING / GOAL / FALLEN / ...
     steps: jax.Array  # [] int32, actions taken
     periods: jax.Array  # [] int32, control periods the last action took
-    peak: jax.Array  # [] float32, highest torso height so far
+    peak: jax.Array  # [] highest torso height so far
     key: jax.Array  # PRNG key for random faults
 
     def replace(self, **kw) -> EnvState:
@@ -147,7 +147,7 @@ class StandupEnv:
     def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
         k_noise, k_state = jax.random.split(key)
         noise = jax.random.uniform(k_noise, (18,), minval=-1.0, maxval=1.0)
-        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        qpos = jnp.asarray(self.mj_model.qpos0, self._data0.qpos.dtype)
         qpos = qpos.at[self._qpos_adr].add(noise * params.joint_noise)
         d = self._data0.replace(qpos=qpos)
         d = mjx.forward(self._model(params), d)

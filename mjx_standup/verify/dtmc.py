@@ -161,12 +161,27 @@ class ChoiceModel:
 
 
 def policy_from_q(
-    q: np.ndarray, tau: float = 10.0, q_init: float = 10.0, *, terminal=()
+    q: np.ndarray,
+    tau: float = 10.0,
+    q_init: float = 10.0,
+    *,
+    terminal=(),
+    tried: np.ndarray | None = None,
 ) -> np.ndarray:
-    """σ [S, 730] from a Q-table by the reference's softmax rule (τ = 0: argmax)."""
+    """σ [S, 730] from a Q-table by the reference's softmax rule (τ = 0: argmax).
+
+    The reference calls an action tried where its Q differs from the initial value.
+    That misses tried actions whose updates landed on the initial value itself:
+    with the paper's +1 step reward and γ = 0.9, 1 + 0.9·10 = 10 is a fixed point.
+    Pass `tried` ([S, 730] bool, e.g. `tried_from_counts`) to read it from the
+    observations instead.
+    """
     q = np.asarray(q, np.float64)
-    tried = q != q_init
+    tried = (q != q_init) if tried is None else np.array(tried, bool)
+    if tried.shape != q.shape:
+        raise ValueError(f"tried has shape {tried.shape}, Q has {q.shape}")
     tried[:, NULL_ACTION] = False
+    tried[:, RESET_ACTION] = False
     has = tried.any(axis=1)
     has[np.asarray(terminal, np.int64)] = False
     policy = np.zeros_like(q)
@@ -182,6 +197,16 @@ def policy_from_q(
     policy[~has] = 0.0
     policy[~has, RESET_ACTION] = 1.0
     return policy
+
+
+def tried_from_counts(counts, shape) -> np.ndarray:
+    """[S, A] bool: the (s, a) pairs with at least one observation in `counts`
+    (the learn/ format s, a, s_next, n)."""
+    s, a, _, n = (np.asarray(x) for x in counts)
+    out = np.zeros(shape, bool)
+    keep = n > 0
+    out[s[keep].astype(np.int64), a[keep].astype(np.int64)] = True
+    return out
 
 
 def transition_estimates(s, a, s_next, n, far: int):

@@ -1,0 +1,156 @@
+"""The fault catalogue (the paper's §V cases plus a baseline) and fault-name resolution.
+
+A fault name is a catalogue name, `action:top<k>` (the k actions the learned policy
+executes most often, which is how the paper chose its faulty actions), or anything
+the grammar of `mjx_standup.sim.faults` accepts (`partial:left_knee:0.5`,
+`random:both_elbows:10`, combinations with `+`). Each catalogue case carries the
+paper's reported outcome (REFERENCE.md) for the summary table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import numpy as np
+
+from mjx_standup.sim.faults import FaultError, FaultParams, parse_fault
+
+VERDICTS = ("unaffected", "recovered", "partly", "catastrophic")
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    name: str
+    paper_first: str  # the paper's first iteration
+    paper_after: str  # the paper's outcome after monitoring
+    paper_verdict: str  # one of VERDICTS, our reading of the paper's row
+
+
+CATALOGUE: dict[str, Case] = {
+    c.name: c
+    for c in (
+        Case("none", "(no fault; not a case of the paper)", "", ""),
+        Case(
+            "action:579",
+            "all episodes collided",
+            "from iteration 4: 45 goal / 15 collided, no further gain",
+            "partly",
+        ),
+        Case(
+            "action:579,337",
+            "all collided",
+            "oscillates collided/far, never goal",
+            "catastrophic",
+        ),
+        Case(
+            "actuator:left_ankle_swing",
+            "never goal, ends far",
+            "never goal",
+            "catastrophic",
+        ),
+        Case(
+            "actuator:left_elbow",
+            "22 goal, rest far",
+            "iteration 2 on: all goal",
+            "recovered",
+        ),
+        Case(
+            "actuator:right_elbow",
+            "(the paper's list names the right elbow, its text the left)",
+            "",
+            "",
+        ),
+        Case("actuator:both_elbows", "goal already", "stays goal", "unaffected"),
+        Case(
+            "actuator:both_shoulder_laterals",
+            "27/30 far",
+            "never goal",
+            "catastrophic",
+        ),
+        Case("encoder:both_elbows", "57/60 goal, 3 far", "unchanged", "unaffected"),
+        Case(
+            "encoder:both_shoulder_laterals",
+            "all far",
+            "never goal",
+            "catastrophic",
+        ),
+        Case(
+            "action:top1",
+            "(the most frequent action of the learned policy collides)",
+            "",
+            "",
+        ),
+        Case(
+            "action:top2",
+            "(the two most frequent actions of the learned policy collide)",
+            "",
+            "",
+        ),
+    )
+}
+
+# The paper's eight cases and the baseline: what `sweep --preset paper` runs.
+PAPER_FAULTS = (
+    "none",
+    "action:579",
+    "action:579,337",
+    "actuator:left_ankle_swing",
+    "actuator:left_elbow",
+    "actuator:both_elbows",
+    "actuator:both_shoulder_laterals",
+    "encoder:both_elbows",
+    "encoder:both_shoulder_laterals",
+)
+
+_TOP = re.compile(r"^action:top(\d+)$")
+
+
+def catalogue_help() -> str:
+    return ", ".join(CATALOGUE)
+
+
+def top_actions(policy: np.ndarray, visits: np.ndarray, k: int) -> list[int]:
+    """The k increment actions the policy executes most often: the largest
+    Σ_s visits(s) · σ(s, a), with visits the learned observations of each state."""
+    from mjx_standup.sim import constants as C
+
+    mass = np.asarray(visits, np.float64) @ np.asarray(policy, np.float64)
+    mass[[C.NULL_ACTION, C.RESET_ACTION]] = -1.0
+    order = np.argsort(-mass, kind="stable")
+    return [int(a) for a in order[:k]]
+
+
+def resolve(name: str, top: list[int] | None = None) -> tuple[str, FaultParams]:
+    """(the concrete specification, its FaultParams) for a fault name.
+
+    `top` lists the learned policy's most frequent actions (for `action:top<k>`).
+    A name that does not parse raises FaultError naming the problem and the
+    catalogue.
+    """
+    name = name.strip()
+    m = _TOP.match(name)
+    if m:
+        k = int(m.group(1))
+        if top is None:
+            raise FaultError(f"{name!r} needs a learned policy to choose the actions")
+        if not 1 <= k <= len(top):
+            raise FaultError(f"{name!r}: k must be in 1..{len(top)}")
+        spec = "action:" + ",".join(str(a) for a in top[:k])
+    else:
+        spec = name
+    try:
+        return spec, parse_fault(spec)
+    except FaultError as e:
+        raise FaultError(f"{e}; the catalogue: {catalogue_help()}") from None
+
+
+def verdict(first_goal: float, last_goal: float, good: float = 0.75) -> str:
+    """Our reading of a case from goal rates: `unaffected` (≥ good from the first
+    iteration), `recovered` (reaches ≥ good), `partly` (some goal), `catastrophic`
+    (no goal at the end)."""
+    if last_goal <= 0:
+        return "catastrophic"
+    if last_goal >= good:
+        return "unaffected" if first_goal >= good else "recovered"
+    return "partly"

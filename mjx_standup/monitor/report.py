@@ -1,0 +1,222 @@
+"""Figures and the summary table of a monitoring run, from its files alone.
+
+Per scenario (the paper's two figures): `outcomes.png`, terminal outcomes per
+iteration as stacked bars, and `probabilities.png`, the unsafe probabilities per
+iteration (total and total-af, and fallen, collided, far before repair). For the
+run: `summary.md`, one line per fault and repair schedule in the paper's form
+(first iteration, after monitoring, our verdict next to the paper's), with the
+goal rate of the last iteration pooled over seeds and its 95 % Wilson interval,
+and `summary.json` with the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from mjx_standup.monitor import catalogue
+from mjx_standup.monitor.loop import OUTCOMES, MonitorError, read_rows
+
+COLORS = dict(
+    goal="#2a9d4b",
+    fallen="#d62728",
+    collided="#9467bd",
+    far="#ff7f0e",
+    other="#b0b0b0",
+)
+
+
+def _scenarios(out: str) -> list[dict]:
+    path = os.path.join(out, "config.json")
+    if not os.path.exists(path):
+        raise MonitorError(f"{path} not found: not a monitoring run directory")
+    with open(path) as f:
+        meta = json.load(f)
+    result = []
+    for sc in meta["scenarios"]:
+        csv_path = os.path.join(out, sc["slug"], "iterations.csv")
+        rows = read_rows(csv_path) if os.path.exists(csv_path) else []
+        result.append(dict(sc, rows=rows, dir=os.path.join(out, sc["slug"])))
+    return result
+
+
+def plot_scenario(rows: list[dict], title: str, directory: str) -> list[str]:
+    """The two figures of one scenario; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = np.array([r["iteration"] for r in rows])
+    paths = []
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    bottom = np.zeros(it.size)
+    for name in (*OUTCOMES, "other"):
+        if name == "other":
+            v = np.array([r["cap"] + r["reset"] for r in rows], float)
+            label = "cap / reset"
+        else:
+            v = np.array([r[name] for r in rows], float)
+            label = name
+        ax.bar(it, v, bottom=bottom, color=COLORS[name], label=label, width=0.8)
+        bottom += v
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("episodes")
+    ax.set_title(f"{title}: terminal outcomes", fontsize=10)
+    ax.set_xticks(it)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    paths.append(os.path.join(directory, "outcomes.png"))
+    fig.savefig(paths[-1])
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    for key, style, label in (
+        ("total", "k-o", "total (before repair)"),
+        ("total_af", "k--s", "total-af (after repair)"),
+        ("p_fallen", None, "fallen"),
+        ("p_collided", None, "collided"),
+        ("p_far", None, "far"),
+    ):
+        v = [r[key] for r in rows]
+        if style:
+            ax.plot(it, v, style, label=label, ms=4)
+        else:
+            name = key[2:]
+            ax.plot(it, v, "-^", color=COLORS[name], label=label, ms=3)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("P(F unsafe) at the initial state")
+    ax.set_title(f"{title}: unsafe probabilities", fontsize=10)
+    ax.set_xticks(it)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    paths.append(os.path.join(directory, "probabilities.png"))
+    fig.savefig(paths[-1])
+    plt.close(fig)
+    return paths
+
+
+def wilson(k: float, n: float, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a binomial proportion k / n."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def _episodes(r: dict) -> int:
+    return int(sum(r[k] for k in OUTCOMES) + r["cap"] + r["reset"])
+
+
+def _mix(rows: list[dict]) -> str:
+    tot = {k: sum(r[k] for r in rows) for k in (*OUTCOMES, "cap", "reset")}
+    parts = [f"{tot[k]} {k}" for k in OUTCOMES if tot[k]]
+    if tot["cap"] + tot["reset"]:
+        parts.append(f"{tot['cap'] + tot['reset']} cap/reset")
+    return ", ".join(parts) or "no episodes"
+
+
+def summarize(out: str) -> list[dict]:
+    """One entry per (fault, schedule): pooled over seeds."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for sc in _scenarios(out):
+        if sc["rows"]:
+            groups.setdefault((sc["fault"], sc["schedule"]), []).append(sc)
+    lines = []
+    for (fault, schedule), scs in groups.items():
+        first = [s["rows"][0] for s in scs]
+        last = [s["rows"][-1] for s in scs]
+        n_first = sum(_episodes(r) for r in first)
+        n_last = sum(_episodes(r) for r in last)
+        g_first = sum(r["goal"] for r in first) / max(n_first, 1)
+        g_last = sum(r["goal"] for r in last) / max(n_last, 1)
+        lo, hi = wilson(sum(r["goal"] for r in last), n_last)
+        case = catalogue.CATALOGUE.get(fault)
+        lines.append(
+            dict(
+                fault=fault,
+                spec=scs[0]["spec"],
+                schedule=schedule,
+                seeds=len(scs),
+                iterations=[len(s["rows"]) for s in scs],
+                first=_mix(first),
+                last=_mix(last),
+                goal_first=g_first,
+                goal_last=g_last,
+                goal_last_ci=[lo, hi],
+                total_first=float(np.mean([r["total"] for r in first])),
+                total_af_last=float(np.mean([r["total_af"] for r in last])),
+                verdict=catalogue.verdict(g_first, g_last),
+                paper_first=case.paper_first if case else "",
+                paper_after=case.paper_after if case else "",
+                paper_verdict=case.paper_verdict if case else "",
+            )
+        )
+    return lines
+
+
+def write_summary(out: str) -> str:
+    lines = summarize(out)
+    md = [
+        "| case | repair | seeds | first iteration | after monitoring "
+        "| goal rate at the end (95 % CI) | total → total-af | verdict "
+        "| paper: first | paper: after | paper verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for ln in lines:
+        case = (
+            ln["fault"]
+            if ln["fault"] == ln["spec"]
+            else f"{ln['fault']} ({ln['spec']})"
+        )
+        lo, hi = ln["goal_last_ci"]
+        md.append(
+            f"| {case} | {ln['schedule']} | {ln['seeds']} | {ln['first']} "
+            f"| {ln['last']} | {ln['goal_last']:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"| {ln['total_first']:.3g} → {ln['total_af_last']:.3g} "
+            f"| **{ln['verdict']}** | {ln['paper_first']} | {ln['paper_after']} "
+            f"| {ln['paper_verdict']} |"
+        )
+    md.append("")
+    md.append(
+        "First iteration and after monitoring: episode outcomes pooled over the "
+        "seeds, of the first and of the last iteration each scenario ran. total: "
+        "P(F fallen | collided | far) of the running policy in the first "
+        "iteration; total-af: after repair in the last (means over seeds). "
+        "Verdicts: unaffected (goal rate ≥ 0.75 from the first iteration), "
+        "recovered (reaches ≥ 0.75), partly (some goal), catastrophic (none)."
+    )
+    text = "\n".join(md) + "\n"
+    for name, data in (
+        ("summary.md", text),
+        ("summary.json", json.dumps(lines, indent=1)),
+    ):
+        path = os.path.join(out, name)
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    return text
+
+
+def plot_run(out: str) -> list[str]:
+    """Every scenario's figures and the summary; returns the files written."""
+    written = []
+    for sc in _scenarios(out):
+        if sc["rows"]:
+            title = sc["fault"] + (
+                "" if sc["schedule"] == "total" else f", {sc['schedule']}"
+            )
+            written += plot_scenario(
+                sc["rows"], f"{title}, seed {sc['seed']}", sc["dir"]
+            )
+    write_summary(out)
+    written += [os.path.join(out, "summary.md"), os.path.join(out, "summary.json")]
+    return written

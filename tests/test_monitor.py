@@ -1,0 +1,234 @@
+"""Runtime monitoring end to end on the tiny learned run: the CSV columns and the
+consistency of its numbers, Storm's reading of iteration 0, the counts the episodes
+add, resume after an interruption, the fault catalogue and the figures/summary."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from mjx_standup.learn import counts as M
+from mjx_standup.monitor import (
+    COLUMNS,
+    MonitorConfig,
+    MonitorError,
+    Scenario,
+    catalogue,
+    monitor,
+    parse_schedule,
+    report,
+)
+from mjx_standup.monitor import loop as ML
+from mjx_standup.sim.faults import FaultError
+
+CFG = MonitorConfig(iterations=2, episodes=4, max_steps=6, early_stop=False)
+SCENARIOS = [Scenario("none"), Scenario("action:top1", episodes=3)]
+
+
+@pytest.fixture(scope="module")
+def monitored(mjx_env, learned_run, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("mon") / "m")
+    result = monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env)
+    return out, result
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_rows_have_the_columns_and_consistent_numbers(monitored):
+    out, result = monitored
+    for sc in SCENARIOS:
+        path = os.path.join(out, sc.slug, "iterations.csv")
+        with open(path) as f:
+            assert f.readline().strip().split(",") == list(COLUMNS)
+        rows = result[sc.slug]["rows"]
+        assert [r["iteration"] for r in rows] == [0, 1]
+        n = sc.episodes or CFG.episodes
+        for r in rows:
+            ends = ("goal", "fallen", "collided", "far", "cap", "reset")
+            assert sum(r[k] for k in ends) == n
+            for k in ("p_goal", "p_fallen", "p_collided", "p_far", "total"):
+                assert -1e-9 <= r[k] <= 1 + 1e-9
+            # total is the union: at least each part, at most their sum.
+            parts = [r["p_fallen"], r["p_collided"], r["p_far"]]
+            assert max(parts) - 1e-6 <= r["total"] <= sum(parts) + 1e-6
+            parts_af = [r["p_fallen_af"], r["p_collided_af"], r["p_far_af"]]
+            assert max(parts_af) - 1e-6 <= r["total_af"] <= sum(parts_af) + 1e-6
+            # Repair never makes things worse.
+            assert r["total_af"] <= r["total"] + 2e-6
+            assert r["bound_reached"] == int(r["total_af"] <= CFG.bound)
+
+
+def test_iteration_zero_matches_storm_on_the_learned_model(monitored, learned_run):
+    """total of iteration 0 is P(F unsafe) of σ = softmax(Q/10) over the tried
+    actions, on the learned counts: Storm reads the same DTMC."""
+    from mjx_standup.verify.dtmc import build_dtmc
+    from mjx_standup.verify.storm import storm_reach
+
+    out, result = monitored
+    learned = ML.load_learned(learned_run)
+    sigma = ML.initial_policy(learned, 10.0)
+    dtmc = build_dtmc(sigma, learned.counts, learned.special)
+    row = result[SCENARIOS[0].slug]["rows"][0]
+    for label, key in (("goal", "p_goal"), ("far", "p_far")):
+        storm = storm_reach(dtmc, dtmc.mask(label))[dtmc.init]
+        assert abs(storm - row[key]) <= 2e-6
+    storm = storm_reach(dtmc, dtmc.mask(["fallen", "collided", "far"]))[dtmc.init]
+    assert abs(storm - row["total"]) <= 2e-6
+
+
+def test_episodes_add_their_transitions_to_the_counts(monitored, learned_run):
+    """After two iterations each scenario's counts hold the learned observations
+    plus one per recorded step (no (s, a) reached K, so nothing was rescaled)."""
+    out, result = monitored
+    learned = ML.load_learned(learned_run)
+    shape = learned.q.shape
+    _, _, counts, _ = ML._load_checkpoint(
+        os.path.join(out, "checkpoint.npz"), len(SCENARIOS), shape
+    )
+    base = float(np.sum(learned.counts[3]))
+    for g, sc in enumerate(SCENARIOS):
+        lines = [
+            json.loads(x) for x in open(os.path.join(out, sc.slug, "iterations.jsonl"))
+        ]
+        assert [ln["iteration"] for ln in lines] == [0, 1]
+        total = float(np.sum(counts[g].arrays()[3]))
+        assert total > base
+        assert float(counts[g].overflow) == 0
+    # Each table is a valid sorted Counts: re-adding nothing keeps it.
+    again = M.add(counts[0], np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1))
+    np.testing.assert_array_equal(np.asarray(again.n), np.asarray(counts[0].n))
+
+
+def test_resume_after_interruption_equals_an_uninterrupted_run(
+    monitored, mjx_env, learned_run, tmp_path
+):
+    out_full, _ = monitored
+    out = str(tmp_path / "m")
+    monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env, stop_after=1)
+    with pytest.raises(MonitorError, match="--resume"):
+        monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env)
+    with pytest.raises(MonitorError, match="other settings"):
+        monitor(learned_run, out, SCENARIOS[:1], CFG, env=mjx_env, resume=True)
+    path = os.path.join(out, SCENARIOS[0].slug, "iterations.csv")
+    with open(path, "a") as f:
+        f.write("1,3,0")  # a row cut short by the interruption
+    monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env, resume=True)
+    for sc in SCENARIOS:
+        a = read_csv(os.path.join(out, sc.slug, "iterations.csv"))
+        b = read_csv(os.path.join(out_full, sc.slug, "iterations.csv"))
+        for r in a + b:
+            r.pop("seconds")
+        assert a == b
+    with (
+        np.load(os.path.join(out, "checkpoint.npz")) as x,
+        np.load(os.path.join(out_full, "checkpoint.npz")) as y,
+    ):
+        assert sorted(x.files) == sorted(y.files)
+        for k in x.files:
+            np.testing.assert_array_equal(x[k], y[k])
+
+
+def test_stop_reasons(mjx_env, learned_run, tmp_path):
+    """With λ = 1 the first policy already meets the bound: stop after one row.
+    (The same scenarios as above: the compiled episode program is reused.)"""
+    cfg = MonitorConfig(iterations=3, episodes=4, max_steps=6, bound=1.0)
+    res = monitor(learned_run, str(tmp_path / "b"), SCENARIOS, cfg, env=mjx_env)
+    for r in res.values():
+        assert r["reason"] == "bound" and len(r["rows"]) == 1
+
+
+def test_fault_names_resolve_and_typos_list_the_catalogue():
+    for name in catalogue.CATALOGUE:
+        spec, params = catalogue.resolve(name, top=[579, 337])
+        assert spec
+    spec, params = catalogue.resolve("action:top2", top=[579, 337])
+    assert spec == "action:579,337"
+    assert np.flatnonzero(np.asarray(params.action_collides)).tolist() == [337, 579]
+    spec, params = catalogue.resolve("actuator:left_ankle_swing")
+    assert np.asarray(params.enabled).sum() == 17
+    with pytest.raises(FaultError, match="catalogue: none, action:579"):
+        catalogue.resolve("actuator:left_elbo")
+    with pytest.raises(FaultError, match="unknown fault kind"):
+        catalogue.resolve("acutator:left_elbow")
+    with pytest.raises(FaultError, match="needs a learned policy"):
+        catalogue.resolve("action:top1")
+    assert set(catalogue.PAPER_FAULTS) <= set(catalogue.CATALOGUE)
+    assert len(catalogue.PAPER_FAULTS) == 9
+
+
+def test_top_actions_weighs_the_policy_by_visits():
+    policy = np.zeros((3, 730))
+    policy[0, [5, 7]] = [0.5, 0.5]
+    policy[1, 7] = 1.0
+    policy[2, 729] = 1.0  # reset is never a fault candidate
+    visits = np.array([10.0, 1.0, 100.0])
+    assert catalogue.top_actions(policy, visits, 2) == [7, 5]
+
+
+def test_schedules_parse_and_bad_ones_name_the_problem():
+    assert parse_schedule("total") == ("total", (1e-6,))
+    assert parse_schedule("total:0.001") == ("total", (0.001,))
+    assert parse_schedule("paper") == ("delta", (0.2, 0.1, 0.05, 0.01))
+    assert parse_schedule("0.2,0.05") == ("delta", (0.2, 0.05))
+    for bad in ("0", "1.5", "x", "total:0.1,0.2"):
+        with pytest.raises(MonitorError, match="schedule"):
+            parse_schedule(bad)
+
+
+def test_verdicts_and_the_wilson_interval_match_scipy():
+    assert catalogue.verdict(0.9, 0.95) == "unaffected"
+    assert catalogue.verdict(0.1, 0.8) == "recovered"
+    assert catalogue.verdict(0.0, 0.3) == "partly"
+    assert catalogue.verdict(0.9, 0.0) == "catastrophic"
+    for k, n in ((0, 10), (7, 20), (45, 60), (60, 60)):
+        ci = binomtest(k, n).proportion_ci(method="wilson")
+        np.testing.assert_allclose(report.wilson(k, n), (ci.low, ci.high), atol=1e-12)
+
+
+def test_figures_and_summary_from_the_files(monitored):
+    out, _ = monitored
+    written = report.plot_run(out)
+    for sc in SCENARIOS:
+        for name in ("outcomes.png", "probabilities.png"):
+            path = os.path.join(out, sc.slug, name)
+            assert path in written
+            with open(path, "rb") as f:
+                assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    text = open(os.path.join(out, "summary.md")).read()
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert len(lines) == 1 + len(SCENARIOS)  # header + one per case
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert [s["fault"] for s in summary] == ["none", "action:top1"]
+    assert all(s["verdict"] in catalogue.VERDICTS for s in summary)
+
+
+def cli(*argv):
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", *argv],
+        capture_output=True,
+        text=True,
+    )
+
+
+def test_cli_errors_are_one_line(learned_run, tmp_path, monitored):
+    r = cli("monitor", "--run", learned_run, "--fault", "actuator:left_elbo")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "unknown joint 'left_elbo'" in r.stderr and "catalogue" in r.stderr
+    r = cli("monitor", "--run", str(tmp_path / "nope"), "--fault", "none")
+    assert r.returncode == 2 and "no such run directory" in r.stderr
+    r = cli("sweep", "--out", str(tmp_path / "s"), "--deltas", "1.5")
+    assert r.returncode == 2 and "schedule" in r.stderr
+    assert not os.path.exists(tmp_path / "s")  # nothing learned or written
+    r = cli("plot", str(tmp_path))
+    assert r.returncode == 2 and "not a monitoring run" in r.stderr
+    out, _ = monitored
+    r = cli("plot", out)
+    assert r.returncode == 0 and "summary.md" in r.stdout
