@@ -50,7 +50,6 @@ class _Status:
         self.width = len(line)
 
     def row(self, it, sc, row, reason) -> None:
-        self.status("")
         print("\r" + " " * self.width + "\r", end="", file=sys.stderr)
         self.width = 0
         mix = " ".join(

@@ -85,8 +85,10 @@ def _merge(key_sa, key_next, n, capacity):
     seg = jnp.cumsum(new) - 1  # unique-key index of every entry
     total = ks.shape[0]
     sums = jax.ops.segment_sum(w, seg, num_segments=total, indices_are_sorted=True)
-    first = jnp.full(total, total, jnp.int32).at[seg].min(
-        jnp.arange(total, dtype=jnp.int32)
+    first = (
+        jnp.full(total, total, jnp.int32)
+        .at[seg]
+        .min(jnp.arange(total, dtype=jnp.int32))
     )
     first = jnp.minimum(first, total - 1)
     uks, ukn = ks[first], kn[first]

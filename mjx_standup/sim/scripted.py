@@ -23,7 +23,10 @@ friction ±20 % it reaches the goal in 10 of 64 rollouts in MuJoCo C and in MJX
 (sweeps/standup_reliability.py; BENCHMARKS.md); friction alone off by 10 % already
 makes it fall back. Single-step and paired-step searches around it (12 perturbed
 robots, sweeps/robust_standup.py) found nothing more robust. The goal rule
-(sim/task.py) is not loosened.
+(sim/task.py) is not loosened. Rounding matters as much: in float32, 16 identical
+unperturbed robots in one MJX batch on a CPU fell back where one robot alone stood
+up; in float64 (the command line's default, `mjx_standup.set_dtype`) all 16 stand
+up, as in MuJoCo C.
 """
 
 from __future__ import annotations
