@@ -223,6 +223,14 @@ def _readings(model, weights, precision):
     return {k: float(v.at(model.init)) for k, v in res.items()}, res["total"]
 
 
+def write_text(path: str, text: str) -> None:
+    """Write a text file atomically (a temporary name, then a rename)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
 class _Writer:
     """Per-scenario CSV and JSONL files, appended row by row."""
 
@@ -239,11 +247,7 @@ class _Writer:
                 continue
             with open(path) as f:
                 lines = [ln for ln in f if ln.endswith("\n")]
-            keep = lines[: rows + (1 if header else 0)]
-            tmp = f"{path}.tmp{os.getpid()}"
-            with open(tmp, "w") as f:
-                f.writelines(keep)
-            os.replace(tmp, path)
+            write_text(path, "".join(lines[: rows + (1 if header else 0)]))
 
     def append(self, row: dict, extra: dict) -> None:
         new = not os.path.exists(self.csv)
@@ -408,10 +412,7 @@ def monitor(
             raise MonitorError(f"{out} already holds a monitoring run (use --resume)")
         meta["versions"] = _versions()
         meta["device"] = str(jax.devices()[0])
-        tmp = f"{cfg_path}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(meta, f, indent=1)
-        os.replace(tmp, cfg_path)
+        write_text(cfg_path, json.dumps(meta, indent=1))
         for w in writers:
             w.trim(0)
             for p in (w.csv, w.jsonl):

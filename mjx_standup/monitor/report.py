@@ -18,7 +18,7 @@ import os
 import numpy as np
 
 from mjx_standup.monitor import catalogue
-from mjx_standup.monitor.loop import OUTCOMES, MonitorError, read_rows
+from mjx_standup.monitor.loop import OUTCOMES, MonitorError, read_rows, write_text
 
 COLORS = dict(
     goal="#2a9d4b",
@@ -63,15 +63,8 @@ def plot_scenario(rows: list[dict], title: str, directory: str) -> list[str]:
             label = name
         ax.bar(it, v, bottom=bottom, color=COLORS[name], label=label, width=0.8)
         bottom += v
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("episodes")
-    ax.set_title(f"{title}: terminal outcomes", fontsize=10)
-    ax.set_xticks(it)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    paths.append(os.path.join(directory, "outcomes.png"))
-    fig.savefig(paths[-1])
-    plt.close(fig)
+    path = os.path.join(directory, "outcomes.png")
+    paths.append(_finish(fig, ax, it, "episodes", f"{title}: terminal outcomes", path))
 
     fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
     for key, style, label in (
@@ -88,16 +81,25 @@ def plot_scenario(rows: list[dict], title: str, directory: str) -> list[str]:
             name = key[2:]
             ax.plot(it, v, "-^", color=COLORS[name], label=label, ms=3)
     ax.set_ylim(-0.02, 1.02)
+    ylabel = "P(F unsafe) at the initial state"
+    path = os.path.join(directory, "probabilities.png")
+    paths.append(_finish(fig, ax, it, ylabel, f"{title}: unsafe probabilities", path))
+    return paths
+
+
+def _finish(fig, ax, it, ylabel: str, title: str, path: str) -> str:
+    """Axes labels, ticks and legend of a per-iteration figure; saved and closed."""
+    import matplotlib.pyplot as plt
+
     ax.set_xlabel("iteration")
-    ax.set_ylabel("P(F unsafe) at the initial state")
-    ax.set_title(f"{title}: unsafe probabilities", fontsize=10)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
     ax.set_xticks(it)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    paths.append(os.path.join(directory, "probabilities.png"))
-    fig.savefig(paths[-1])
+    fig.savefig(path)
     plt.close(fig)
-    return paths
+    return path
 
 
 def wilson(k: float, n: float, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -198,11 +200,7 @@ def write_summary(out: str) -> str:
         ("summary.md", text),
         ("summary.json", json.dumps(lines, indent=1)),
     ):
-        path = os.path.join(out, name)
-        tmp = f"{path}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            f.write(data)
-        os.replace(tmp, path)
+        write_text(os.path.join(out, name), data)
     return text
 
 
