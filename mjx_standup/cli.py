@@ -182,31 +182,17 @@ def _read_policy(path: str, mdp) -> np.ndarray:
 
 def _run_model(run: str, tau: float):
     """(model, weights, labels, writer) for a learning run directory: σ from q.npy by
-    the reference's softmax, the model from counts.npz (verify.build_choice_model)."""
-    from mjx_standup.verify.dtmc import (
-        SpecialStates,
-        build_choice_model,
-        policy_from_q,
-        tried_from_counts,
-    )
+    the reference's softmax, the model from counts.npz (verify.build_choice_model);
+    the run is read as the monitor reads it (monitor.loop.load_learned)."""
+    from mjx_standup.monitor.loop import MonitorError, initial_policy, load_learned
+    from mjx_standup.verify.dtmc import build_choice_model
 
-    files = {n: os.path.join(run, n) for n in ("states.npz", "q.npy", "counts.npz")}
-    for path in files.values():
-        if not os.path.exists(path):
-            raise UserError(f"{path} not found (a run needs statespace and learn)")
-    with np.load(files["states.npz"], allow_pickle=False) as z:
-        fallen, collided, far, goal = (int(x) for x in z["special"])
-        special = SpecialStates(int(z["init"]), fallen, collided, far, goal)
-    q = np.load(files["q.npy"], allow_pickle=False)
-    with np.load(files["counts.npz"], allow_pickle=False) as z:
-        counts = (z["s"], z["a"], z["s_next"], z["n"])
-    policy = policy_from_q(
-        q,
-        tau=tau,
-        terminal=[fallen, collided, far, goal],
-        tried=tried_from_counts(counts, q.shape),
-    )
-    model, w = build_choice_model(policy, counts, special)
+    try:
+        learned = load_learned(run)
+    except MonitorError as e:
+        raise UserError(str(e)) from None
+    policy = initial_policy(learned, tau)
+    model, w = build_choice_model(policy, learned.counts, learned.special)
 
     def write(path, weights):
         tmp = f"{path}.tmp{os.getpid()}.npz"

@@ -70,9 +70,9 @@ def _config(preset: str | None, args) -> dict:
     from mjx_standup.monitor import MonitorConfig
 
     values = dict(SWEEP_PRESETS[preset]["monitor"]) if preset else {}
-    for name in ("iterations", "max_steps", "seed_unused"):
+    for name in ("iterations", "max_steps"):
         v = getattr(args, name, None)
-        if v is not None and name != "seed_unused":
+        if v is not None:
             values[name] = v
     if getattr(args, "noise", None) is not None:
         values["joint_noise_deg"] = args.noise
@@ -134,11 +134,13 @@ def cmd_monitor(args) -> int:
 def _check_fault(name: str) -> None:
     """A fault name must parse before anything is learned or written."""
     from mjx_standup.cli import UserError
+    from mjx_standup.monitor import catalogue
     from mjx_standup.monitor.catalogue import resolve
     from mjx_standup.sim.faults import FaultError
 
     try:
-        resolve(name, top=[0, 1, 2, 3])  # top<k> is resolved later, on the policy
+        # top<k> is resolved later, on the learned policy: any MAX_TOP ids do here.
+        resolve(name, top=list(range(catalogue.MAX_TOP)))
     except FaultError as e:
         raise UserError(str(e)) from None
 

@@ -104,6 +104,7 @@ PAPER_FAULTS = (
 )
 
 _TOP = re.compile(r"^action:top(\d+)$")
+MAX_TOP = 10  # action:top<k> takes k in 1..MAX_TOP
 
 
 def catalogue_help() -> str:

@@ -379,7 +379,7 @@ def monitor(
         weights=learned.counts[3],
         minlength=learned.q.shape[0],
     )
-    top = catalogue.top_actions(sigma0, visits, 2)
+    top = catalogue.top_actions(sigma0, visits, catalogue.MAX_TOP)
     try:
         resolved = [catalogue.resolve(s.fault, top) for s in scenarios]
     except FaultError as e:
