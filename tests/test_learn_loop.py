@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_standup.learn import loop
+from mjx_standup.learn import loop, pipe
 from mjx_standup.learn import run as R
 from mjx_standup.learn.qlearn import Q_INIT
 
@@ -128,3 +128,43 @@ def test_repair_reads_a_learning_run(learned_run):
     dtmc = model.dtmc(w)
     x = reach(dtmc, dtmc.mask(["fallen", "collided", "far"]))[0]
     assert abs(x.at(dtmc.init) - res["before"]) <= x.bound + 1e-9
+
+
+def test_play_in_chunks_puts_every_robot_back_in_its_place(
+    mjx_env, tiny_states, learn_cfg, monkeypatch
+):
+    """6 robots in chunks of 4 (the second padded) equal the same robots played
+    by the 4-robot program directly (on a CPU in float64 play chunks; see
+    loop.CPU_FLOAT64_CHUNK)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.learn import qlearn
+    from mjx_standup.sim.env import EnvParams
+
+    monkeypatch.setattr(loop, "CPU_FLOAT64_CHUNK", learn_cfg.batch)
+    assert loop.chunk_size(6) == learn_cfg.batch == 4
+    table, grid, _ = pipe.load(tiny_states)
+    q = qlearn.init(int(table.n))[None]
+    keys = jax.random.split(jax.random.PRNGKey(5), 6)
+    params = loop.per_robot(EnvParams.default(), 6)
+    kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1)
+    group = jnp.zeros(6, jnp.int32)
+    whole = loop.play(mjx_env, keys, q, group, params, table, grid, **kw)
+    for idx in ([0, 1, 2, 3], [4, 5, 5, 5]):
+        i = jnp.asarray(idx)
+        part = loop.play(
+            mjx_env,
+            keys[i],
+            q,
+            group[i],
+            jax.tree_util.tree_map(lambda x, i=i: x[i], params),
+            table,
+            grid,
+            **kw,
+        )
+        cols = sorted(set(idx))
+        for w, p in zip(whole, part):
+            np.testing.assert_array_equal(
+                np.asarray(w)[:, cols], np.asarray(p)[:, : len(cols)]
+            )

@@ -219,20 +219,43 @@ def play(
     start_mode: int = 0,
 ):
     """Transitions (s, a, r, s', done, valid, end code), each [T, B], of B robots:
-    keys [B], values [G, S, 730], group [B], params per robot (`per_robot`)."""
+    keys [B], values [G, S, 730], group [B], params per robot (`per_robot`).
+
+    The robots run in chunks of `chunk_size(B)` (every chunk padded to that size,
+    so one compiled program serves them all); each robot's episode depends only on
+    its own key and params, so chunking changes no result.
+    """
     batch = int(jnp.shape(group)[0])
-    fn = _episode_fn(env, batch, max_steps, rewards)
-    return fn(
-        keys,
-        values,
-        jnp.asarray(group, jnp.int32),
-        jnp.float32(epsilon),
-        jnp.int32(sample_mode),
-        jnp.int32(start_mode),
-        table,
-        grid,
-        params,
+    size = chunk_size(batch)
+    fn = _episode_fn(env, size, max_steps, rewards)
+    group = jnp.asarray(group, jnp.int32)
+    scalars = (jnp.float32(epsilon), jnp.int32(sample_mode), jnp.int32(start_mode))
+    parts = []
+    for lo in range(0, batch, size):
+        idx = jnp.minimum(jnp.arange(lo, lo + size), batch - 1)  # pad: repeat last
+        p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
+        out = fn(keys[idx], values, group[idx], *scalars, table, grid, p)
+        parts.append(out)
+    if len(parts) == 1:
+        return parts[0]
+    return tuple(
+        jnp.concatenate([part[k] for part in parts], axis=1)[:, :batch]
+        for k in range(len(parts[0]))
     )
+
+
+# XLA:CPU (jaxlib 0.10.2) wedges running the float64 episode program on more
+# than a few dozen robots: every thread parks on a futex at 0 % CPU (batches of
+# 48 and 96 hung on the 2-core VM, 24 ran; float32 at 48 ran). On a CPU in float64
+# the robots therefore run in chunks of CPU_FLOAT64_CHUNK.
+CPU_FLOAT64_CHUNK = 24
+
+
+def chunk_size(batch: int) -> int:
+    """Robots per call of the episode program (see CPU_FLOAT64_CHUNK)."""
+    if jax.default_backend() == "cpu" and jax.config.read("jax_enable_x64"):
+        return min(batch, CPU_FLOAT64_CHUNK)
+    return batch
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
