@@ -58,8 +58,9 @@ class _Status:
             if row[k]
         )
         stop = f"  -> stop: {reason}" if reason else ""
+        name = f"{sc.fault} [{sc.schedule}, seed {sc.seed}]"
         print(
-            f"  iteration {it + 1}/{self.iterations}  {sc.fault:<32} {mix:<36} "
+            f"  iteration {it + 1}/{self.iterations}  {name:<44} {mix:<28} "
             f"total {row['total']:.3g} -> af {row['total_af']:.3g}{stop}",
             file=sys.stderr,
             flush=True,
