@@ -128,7 +128,7 @@ def cmd_learn(args) -> int:
     from mjx_standup.learn import run as R
 
     values = dict(LEARN_PRESETS[args.preset])
-    for name in ("episodes", "batch", "max_steps", "seed"):
+    for name in ("episodes", "batch", "max_steps", "seed", "checkpoint_every"):
         v = getattr(args, name)
         if v is not None:
             values[name] = v
@@ -223,6 +223,12 @@ def add_commands(sub) -> None:
         type=float,
         dest="step_reward",
         help="reward of an ordinary step (paper +1, the reference −1)",
+    )
+    r.add_argument(
+        "--checkpoint-every",
+        type=int,
+        dest="checkpoint_every",
+        help="batches between checkpoints (10)",
     )
     r.add_argument("--resume", action="store_true", help="continue RUN")
     r.add_argument("--json", action="store_true")

@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# The paper-scale GPU runs of BENCHMARKS.md, in stages with deadlines, for the device
+# tool (one call = one stage list; at most 10 minutes a call). Usage, on the device:
+#
+#   bash sweeps/gpu_paper.sh learn   # statespace + learn (paper presets) + benches
+#   bash sweeps/gpu_paper.sh sweep   # the paper sweep on runs/gpu/learn
+#
+# Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
+# into $OUT/results.tar.gz at the end (also after a stage ran out of time). The run
+# directory runs/gpu stays on a warm machine for the next call.
+set -u
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT" runs/gpu
+START=$(date +%s)
+LIMIT=${LIMIT:-575}
+export PYTHONUNBUFFERED=1
+if [ -d .whl_sim ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir \
+    --upgrade --target /tmp/site .whl_sim/*.whl || exit 1
+fi
+export PYTHONPATH=/tmp/site:$PWD
+MJX="python3 -m mjx_standup.cli"
+log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
+
+# stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).
+stage() {
+  local name=$1 want=$2
+  shift 2
+  local left=$((LIMIT - ($(date +%s) - START) - 15))
+  local t=$((want < left ? want : left))
+  if [ "$t" -lt 20 ]; then
+    log "skip $name: no time left"
+    return
+  fi
+  log "start $name (at most $t s): $*"
+  local t0=$(date +%s)
+  timeout -s INT -k 10 "$t" "$@" >>"$OUT/log.txt" 2>&1
+  log "end $name: rc $? after $(($(date +%s) - t0)) s"
+}
+
+pack() {
+  log "pack"
+  tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' \
+    --exclude='checkpoint.npz' --exclude='states.npz' -C runs gpu 2>/dev/null
+}
+trap pack EXIT
+
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$OUT/log.txt"
+python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
+'mujoco', mujoco.__version__)" >>"$OUT/log.txt" 2>&1
+
+case ${1:-learn} in
+learn)
+  stage statespace 200 $MJX statespace --preset paper --out runs/gpu/learn --json
+  stage learn 240 $MJX learn --preset paper --checkpoint-every 2 \
+    --out runs/gpu/learn --json
+  stage reliability 90 python3 -m sweeps.standup_reliability --robots 1024 \
+    --processes 16 --out runs/gpu/reliability.json
+  stage bench_sim 120 python3 -m sweeps.bench_sim --batch 8192 --threads 16 \
+    --out runs/gpu/bench_sim_float64.json
+  ;;
+sweep)
+  if [ ! -f runs/gpu/learn/q.npy ]; then
+    log "no learned run on this machine: learning a short one first"
+    stage statespace 200 $MJX statespace --preset paper --out runs/gpu/learn --json
+    stage learn 120 $MJX learn --preset paper --episodes 16384 --checkpoint-every 2 \
+      --out runs/gpu/learn --json
+  fi
+  resume=""
+  [ -f runs/gpu/sweep/checkpoint.npz ] && resume="--resume"
+  stage sweep 560 $MJX sweep --preset paper --run runs/gpu/learn \
+    --out runs/gpu/sweep $resume
+  ;;
+*)
+  log "unknown stage list: $1 (learn or sweep)"
+  exit 2
+  ;;
+esac
