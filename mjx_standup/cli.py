@@ -335,6 +335,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("MJX_STANDUP_DTYPE", "float64"),
         help="simulator floats (default float64, or $MJX_STANDUP_DTYPE)",
     )
+    p.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="spread robots over the first N devices (default all, or "
+        "$MJX_STANDUP_DEVICES)",
+    )
+    d = p.add_argument_group(
+        "several hosts (jax.distributed; run the same command on every host)"
+    )
+    d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    d.add_argument("--processes", type=int, metavar="N", help="processes in all")
+    d.add_argument("--process-id", type=int, dest="process_id", metavar="I")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     c = sub.add_parser("check", help="P(F label) of a DTMC in Storm's explicit format")
@@ -407,6 +420,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _devices(args) -> None:
+    """jax.distributed first (if asked), then the --devices limit."""
+    from mjx_standup import shard
+
+    many = (args.coordinator, args.processes, args.process_id)
+    if any(v is not None for v in many):
+        if any(v is None for v in many):
+            raise UserError("--coordinator, --processes and --process-id go together")
+        if not 0 <= args.process_id < args.processes:
+            raise UserError(f"--process-id must be in 0..{args.processes - 1}")
+        try:
+            shard.initialize_distributed(*many)
+        except Exception as e:  # JAX's own message says what failed
+            msg = str(e).strip().splitlines()
+            raise UserError(f"jax.distributed: {msg[0] if msg else e}") from None
+    if args.devices is not None:
+        shard.set_devices(args.devices)
+    else:
+        shard.devices()  # checks $MJX_STANDUP_DEVICES
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -415,7 +449,8 @@ def main(argv=None) -> int:
 
     try:
         set_dtype(args.dtype)
-    except ValueError as e:
+        _devices(args)
+    except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2
 

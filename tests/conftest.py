@@ -36,12 +36,17 @@ def learn_cfg():
     )
 
 
+# The session's pipe: 3 prefixes x 4 actions, one repetition (tests/shard_worker.py
+# builds it again, sharded).
+TINY_PIPE = dict(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
+
+
 @pytest.fixture(scope="session")
 def tiny_states(mjx_env, tmp_path_factory):
-    """states.npz of a 3-prefix pipe (4 actions, one repetition)."""
+    """states.npz of the TINY_PIPE pipe."""
     from mjx_standup.learn import pipe
 
-    cfg = pipe.PipeConfig(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
+    cfg = pipe.PipeConfig(**TINY_PIPE)
     path = tmp_path_factory.mktemp("pipe") / "states.npz"
     pipe.save(pipe.generate(cfg, mjx_env), path)
     return path

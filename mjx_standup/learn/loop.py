@@ -30,7 +30,9 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec as P
 
+from mjx_standup import shard
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import qlearn
 from mjx_standup.learn.mapper import StateTable, map_states
@@ -122,9 +124,16 @@ def _reward(code, rw: Rewards):
 
 
 @functools.lru_cache(maxsize=8)
-def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
+def _episode_fn(
+    env: StandupEnv, batch: int, max_steps: int, rewards: Rewards, mesh=None
+):
     """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
 
+    With a device `mesh` (mjx_standup.shard) the program is a `shard_map` over
+    the robot axis: every device plays its own B / n robots to their end (its own
+    `while_loop`, stopping when its robots are done) with no collective at all;
+    keys, group and params come sharded, values, table and grid replicated, and
+    the records leave sharded along B.
     One program serves learning and monitoring. Robot b uses its own key (reset,
     prefix draw, action draws), its own EnvParams (faults and perturbations per
     robot) and the action table `values[group[b]]` ([G, S, 730]):
@@ -147,8 +156,9 @@ def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
         # start_mode 0: no prefix, 1: random prefix, 2: the whole scripted sequence.
         start = jnp.select([start_mode == 0, start_mode == 1], [0, start], n)
         sid = map_states(table, grid, state.obs, state.outcome)
-        alive = jnp.ones(batch, bool)
-        allowed = jnp.ones((batch, values.shape[2]), bool)
+        local = keys.shape[0]  # this device's robots (all of them unsharded)
+        alive = jnp.ones(local, bool)
+        allowed = jnp.ones((local, values.shape[2]), bool)
         allowed = allowed.at[:, C.RESET_ACTION].set(False)
 
         def body(carry):
@@ -176,7 +186,7 @@ def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
         # A while_loop rather than a scan: the batch stops as soon as every episode
         # has ended (under vmap, finished robots would otherwise still be simulated).
         empty = tuple(
-            jnp.zeros((max_steps, batch), dt)
+            jnp.zeros((max_steps, local), dt)
             for dt in (
                 jnp.int32,
                 jnp.int32,
@@ -193,7 +203,21 @@ def _episode_fn(env: StandupEnv, batch: int, max_steps: int, rewards: Rewards):
         )
         return carry[4]
 
-    return jax.jit(run)
+    if mesh is None:
+        return jax.jit(run)
+    robots, shared = P(shard.AXIS), P()
+    return jax.jit(
+        jax.shard_map(
+            run,
+            mesh=mesh,
+            in_specs=(robots, shared, robots) + (shared,) * 5 + (robots,),
+            out_specs=P(None, shard.AXIS),
+            # MJX's solver has lax.cond branches that mix per-device and shared
+            # values, which the varying-axis check rejects; every robot's values
+            # are per device here anyway.
+            check_vma=False,
+        )
+    )
 
 
 def per_robot(params: EnvParams, batch: int) -> EnvParams:
@@ -221,27 +245,37 @@ def play(
     """Transitions (s, a, r, s', done, valid, end code), each [T, B], of B robots:
     keys [B], values [G, S, 730], group [B], params per robot (`per_robot`).
 
-    The robots run in chunks of `chunk_size(B)` (every chunk padded to that size,
-    so one compiled program serves them all); each robot's episode depends only on
-    its own key and params, so chunking changes no result.
+    The robots run in chunks of `chunk_size(B)` rounded up to a multiple of the
+    device count (every chunk padded to that size, so one compiled program serves
+    them all), each chunk sharded over the devices (mjx_standup.shard); each
+    robot's episode depends only on its own key and params, so neither chunking
+    nor sharding changes a result.
     """
     batch = int(jnp.shape(group)[0])
-    size = chunk_size(batch)
-    fn = _episode_fn(env, size, max_steps, rewards)
+    size = shard.padded(chunk_size(batch))
+    fn = _episode_fn(env, size, max_steps, rewards, shard.mesh())
     group = jnp.asarray(group, jnp.int32)
     scalars = (jnp.float32(epsilon), jnp.int32(sample_mode), jnp.int32(start_mode))
+    shared = shard.put_replicated((values, table, grid))
     parts = []
     for lo in range(0, batch, size):
         idx = jnp.minimum(jnp.arange(lo, lo + size), batch - 1)  # pad: repeat last
         p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
-        out = fn(keys[idx], values, group[idx], *scalars, table, grid, p)
+        k, g, p = shard.put_batch((keys[idx], group[idx], p))
+        out = fn(k, shared[0], g, *scalars, *shared[1:], p)
         parts.append(out)
-    if len(parts) == 1:
-        return parts[0]
-    return tuple(
-        jnp.concatenate([part[k] for part in parts], axis=1)[:, :batch]
-        for k in range(len(parts[0]))
-    )
+    if len(parts) == 1 and size == batch:
+        rec = parts[0]
+    else:
+        rec = tuple(
+            jnp.concatenate([part[k] for part in parts], axis=1)[:, :batch]
+            for k in range(len(parts[0]))
+        )
+    if jax.process_count() > 1:
+        # Several hosts: every host gets the whole batch's records once per batch
+        # and updates its own (identical) Q and counts from them.
+        rec = tuple(jnp.asarray(shard.to_host(x)) for x in rec)
+    return rec
 
 
 # XLA:CPU (jaxlib 0.10.2) wedges running the float64 episode program on more

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_standup import shard
 from mjx_standup.learn.mapper import Grid, StateTable, default_cells
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import task
@@ -123,15 +124,16 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     reset, step = _batched(env)
     r, n_a = cfg.repetitions, int(actions.shape[0])
     rows = r * n_a
-    chunk = max(min(cfg.chunk, rows), r)
+    chunk = shard.padded(max(min(cfg.chunk, rows), r))
     n_chunks = -(-rows // chunk)
     # The prefix robots run in a batch of the branch shape (rows ≥ r repeat robot
     # 0), so that one compiled step serves both: MJX compiles slowly on a CPU.
     lead = np.where(np.arange(chunk) < r, np.arange(chunk), 0)
     lead_keys = keys[jnp.asarray(lead)]
     params = jax.tree_util.tree_map(lambda x: x[jnp.asarray(lead)], params)
+    lead_keys, params = shard.put_batch((lead_keys, params))
     state = reset(lead_keys, params)
-    init_obs = np.asarray(reset(lead_keys, _unperturbed(params)).obs[0])
+    init_obs = shard.to_host(reset(lead_keys, _unperturbed(params)).obs)[0]
     # Branch rows: repetition i, action j -> row i * n_a + j (padded to chunks).
     rep_of = np.repeat(np.arange(r), n_a)
     act_of = np.tile(np.asarray(actions), r)
@@ -141,20 +143,22 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     obs_out, keep_out = [], []
     for t in range(cfg.prefixes):
         if t > 0:
-            state = step(state, jnp.full(chunk, SCRIPTED[t - 1], jnp.int32), params)
+            lead_a = shard.put_batch(jnp.full(chunk, SCRIPTED[t - 1], jnp.int32))
+            state = step(state, lead_a, params)
         for c in range(n_chunks):
             sel = slice(c * chunk, (c + 1) * chunk)
             ridx = jnp.asarray(rep_of[sel])
             branch = jax.tree_util.tree_map(lambda x, i=ridx: x[i], state)
             p = jax.tree_util.tree_map(lambda x, i=ridx: x[i], params)
-            out = step(branch, jnp.asarray(act_of[sel], jnp.int32), p)
+            a = shard.put_batch(jnp.asarray(act_of[sel], jnp.int32))
+            out = step(branch, a, p)
             valid = np.arange(c * chunk, (c + 1) * chunk) < rows
             # A robot already terminal after its prefix gives no new sample.
-            live = np.asarray(branch.outcome) == task.RUNNING
-            oc = np.asarray(out.outcome)
+            live = shard.to_host(branch.outcome) == task.RUNNING
+            oc = shard.to_host(out.outcome)
             keep = valid & live & (oc != task.FALLEN) & (oc != task.COLLIDED)
             keep &= oc != task.UNSTABLE
-            obs_out.append(np.asarray(out.obs)[keep])
+            obs_out.append(shard.to_host(out.obs)[keep])
             keep_out.append(int(valid.sum()))
             if progress is not None:
                 progress(t, c, n_chunks)
@@ -186,10 +190,14 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     )
 
 
-@functools.lru_cache(maxsize=4)
 def _batched(env: StandupEnv):
-    """Jitted, vmapped reset and step, once per environment."""
-    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    """Jitted, vmapped reset and step, sharded over the robot axis (shard.py)."""
+    return tuple(shard.robot_program(f) for f in _vmapped(env))
+
+
+@functools.lru_cache(maxsize=4)
+def _vmapped(env: StandupEnv):
+    return jax.vmap(env.reset), jax.vmap(env.step)
 
 
 def _unperturbed(params: EnvParams) -> EnvParams:

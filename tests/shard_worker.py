@@ -1,0 +1,69 @@
+"""Run by tests/test_shard.py in a process with 4 (forced) host devices.
+
+Repeats, sharded over the 4 devices, what the session fixtures computed on one
+device: the fixture's pipe (tiny_states) and its learning run (learned_run). It
+writes the sharded results into OUT_DIR and a JSON report: the device count and
+the collectives in the compiled sharded episode program.
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 \\
+        python tests/shard_worker.py RUN OUT_DIR
+"""
+
+import json
+import os
+import re
+import shutil
+import sys
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+from conftest import TINY_PIPE  # noqa: E402
+
+from mjx_standup import set_dtype, shard  # noqa: E402
+
+COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute")
+
+
+def main(run: str, out: str) -> None:
+    set_dtype("float64")
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.learn import loop, pipe
+    from mjx_standup.learn import run as R
+    from mjx_standup.sim.env import EnvParams, StandupEnv
+
+    env = StandupEnv()
+    os.makedirs(out, exist_ok=True)
+    pipe.save(pipe.generate(pipe.PipeConfig(**TINY_PIPE), env), f"{out}/states.npz")
+    with open(os.path.join(run, "config.json")) as f:
+        cfg = R.config_from_dict(json.load(f)["learn"])
+    learned = os.path.join(out, "run")
+    os.makedirs(learned, exist_ok=True)
+    shutil.copy(os.path.join(run, "states.npz"), learned)
+    R.learn(learned, cfg, env=env)
+    # The compiled sharded episode program of that run, for its collectives.
+    table, grid, _ = pipe.load(os.path.join(run, "states.npz"))
+    b = shard.padded(loop.chunk_size(cfg.batch))
+    fn = loop._episode_fn(env, b, cfg.max_steps, cfg.rewards, shard.mesh())
+    values, table, grid = shard.put_replicated(
+        (jnp.zeros((1, int(table.n), 730), jnp.float32), table, grid)
+    )
+    keys, group, params = shard.put_batch(
+        (
+            jax.random.split(jax.random.PRNGKey(0), b),
+            jnp.zeros(b, jnp.int32),
+            loop.per_robot(EnvParams.default(), b),
+        )
+    )
+    scalars = (jnp.float32(0.1), jnp.int32(0), jnp.int32(1))
+    text = fn.lower(keys, values, group, *scalars, table, grid, params)
+    text = text.compile().as_text()
+    found = {op: len(re.findall(rf"\b{op}(-start)?\(", text)) for op in COLLECTIVES}
+    report = dict(devices=shard.count(), collectives=found, batch=b)
+    with open(os.path.join(out, "report.json"), "w") as f:
+        json.dump(report, f)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
