@@ -83,7 +83,10 @@ class StandupEnv:
     def __init__(self, model_path=None):
         self.mj_model = load_model(model_path)
         self.spec = robot_spec(self.mj_model)
-        self.mx = mjx.put_model(self.mj_model)
+        # Under jax.distributed the default device may be another host's: the
+        # model lives on this process's first device.
+        here = jax.local_devices()[0] if jax.process_count() > 1 else None
+        self.mx = mjx.put_model(self.mj_model, device=here)
         self.substeps = int(round(C.CONTROL_PERIOD_S / self.mj_model.opt.timestep))
         s = self.spec
         self._qpos_adr = jnp.asarray(s.qpos_adr)
@@ -92,7 +95,7 @@ class StandupEnv:
         self._group = jnp.asarray(s.group_joint)
         self._held = jnp.asarray(s.held_joint)
         self._lo, self._hi = jnp.asarray(s.lo), jnp.asarray(s.hi)
-        self._data0 = mjx.make_data(self.mx)
+        self._data0 = mjx.make_data(self.mx, device=here)
 
     # -------------------------------------------------------------- helpers
     def _raw(self, d: mjx.Data) -> jax.Array:
