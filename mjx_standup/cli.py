@@ -324,8 +324,15 @@ def _repair_and_report(args, model, w, unsafe, extra, header, write, optimal) ->
 # ------------------------------------------------------------------ main
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mjx-standup",
         description="Learn, verify and repair a humanoid stand-up (MuJoCo MJX).",
     )

@@ -10,6 +10,7 @@ interrupted run continues with --resume.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -38,6 +39,18 @@ def _progress(total_prefixes):
     return report
 
 
+def _action_list(text: str) -> tuple[int, ...]:
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a list of action ids: {text!r} (e.g. 475,579,12)"
+        ) from None
+    if not ids or min(ids) < 0 or max(ids) > 728:
+        raise argparse.ArgumentTypeError(f"action ids must be in 0..728: {text!r}")
+    return ids
+
+
 def cmd_statespace(args) -> int:
     from mjx_standup.cli import UserError
     from mjx_standup.learn import pipe
@@ -46,7 +59,11 @@ def cmd_statespace(args) -> int:
     overrides = {
         k: v
         for k, v in dict(
-            seed=args.seed, repetitions=args.repetitions, chunk=args.chunk
+            seed=args.seed,
+            repetitions=args.repetitions,
+            chunk=args.chunk,
+            prefixes=args.prefixes,
+            actions=args.actions,
         ).items()
         if v is not None
     }
@@ -204,6 +221,15 @@ def add_commands(sub) -> None:
     s.add_argument("--seed", type=int)
     s.add_argument("--repetitions", type=int)
     s.add_argument("--chunk", type=int, help="robots per batched step")
+    s.add_argument(
+        "--prefixes", type=int, help="prefix lengths 0..N-1 of the scripted sequence"
+    )
+    s.add_argument(
+        "--actions",
+        type=_action_list,
+        metavar="IDS",
+        help="comma-separated increment ids to branch into (default: the preset's)",
+    )
     s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_statespace)

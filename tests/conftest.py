@@ -4,10 +4,18 @@ The suite runs in float64, the command line's default (mjx_standup.set_dtype).
 """
 
 import os
+import tempfile
 
 import pytest
 
-from mjx_standup import set_dtype
+# JAX's persistent compilation cache for this session and its subprocesses (set
+# before JAX starts): a program compiled twice, in two processes or by two
+# environments, is compiled once. MJX compiles slowly on a CPU.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxc-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+from mjx_standup import set_dtype  # noqa: E402
 
 set_dtype(os.environ.get("MJX_STANDUP_DTYPE", "float64"))
 

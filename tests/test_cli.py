@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import TINY_PIPE
 
 from mjx_standup.sim.scripted import SCRIPTED
 
@@ -107,12 +108,29 @@ def test_scripted_bad_input_is_one_line(args, words):
 
 
 def test_statespace_writes_a_run_and_never_overwrites_it(tmp_path):
+    # The session pipe's shape (conftest.TINY_PIPE): its compiled programs are in
+    # the session's JAX cache, whichever process compiled them first.
     run = tmp_path / "run"
-    proc = cli("statespace", "--out", str(run), "--repetitions", "1", "--json")
+    acts = ",".join(str(a) for a in TINY_PIPE["actions"])
+    proc = cli(
+        "statespace",
+        "--out",
+        str(run),
+        "--prefixes",
+        str(TINY_PIPE["prefixes"]),
+        "--actions",
+        acts,
+        "--repetitions",
+        "1",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     config = json.loads((run / "config.json").read_text())
     assert config["pipe"]["repetitions"] == 1 and config["pipe"]["seed"] == 0
+    assert config["pipe"]["prefixes"] == TINY_PIPE["prefixes"]
+    assert tuple(config["pipe"]["actions"]) == TINY_PIPE["actions"]
+    assert out["samples"] == TINY_PIPE["prefixes"] * len(TINY_PIPE["actions"])
     assert config["result"] == out
     with np.load(run / "states.npz", allow_pickle=False) as z:
         assert z["vectors"].shape == (out["states"], 25)
@@ -121,6 +139,23 @@ def test_statespace_writes_a_run_and_never_overwrites_it(tmp_path):
     again = cli("statespace", "--out", str(run))
     assert_one_line_error(again, "exists", "--force")
     assert (run / "states.npz").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--actions", "475,x"], ["--actions", "475,x"]),
+        (["--actions", "475,999"], ["0..728"]),
+        (["--prefixes", "0"], ["prefixes", "1..14"]),
+    ],
+)
+def test_statespace_bad_options_are_one_line(tmp_path, args, words):
+    proc = cli("statespace", "--out", str(tmp_path / "r"), *args)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in lines[0]
+    assert all(w in lines[0] for w in words), lines[0]
+    assert not (tmp_path / "r").exists()
 
 
 def test_repair_writes_a_policy_csv_that_reads_back(tmp_path):

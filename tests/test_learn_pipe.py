@@ -7,7 +7,9 @@ import pytest
 
 from mjx_standup.learn import mapper, pipe
 
-CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579, 12), repetitions=2, seed=3)
+# 2 x 2 branch rows: the shape of the session's pipe (conftest.TINY_PIPE), so the
+# compiled reset and step are reused.
+CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579), repetitions=2, seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +33,8 @@ def test_pipe_is_deterministic_for_a_seed(env, built):
 def test_pipe_table_layout(built):
     t = built.table
     n = int(t.n)
-    # 2 prefixes x 3 actions x 2 repetitions, plus the initial state.
-    assert built.samples == 12 and built.raw.shape[0] == built.kept + 1
+    # 2 prefixes x 2 actions x 2 repetitions, plus the initial state.
+    assert built.samples == 8 and built.raw.shape[0] == built.kept + 1
     assert [int(t.fallen), int(t.collided), int(t.far), int(t.goal)] == list(
         range(n - 4, n)
     )
