@@ -129,11 +129,6 @@ def _episode_fn(
 ):
     """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
 
-    With a device `mesh` (mjx_standup.shard) the program is a `shard_map` over
-    the robot axis: every device plays its own B / n robots to their end (its own
-    `while_loop`, stopping when its robots are done) with no collective at all;
-    keys, group and params come sharded, values, table and grid replicated, and
-    the records leave sharded along B.
     One program serves learning and monitoring. Robot b uses its own key (reset,
     prefix draw, action draws), its own EnvParams (faults and perturbations per
     robot) and the action table `values[group[b]]` ([G, S, 730]):
@@ -141,6 +136,12 @@ def _episode_fn(
     1 samples from a stochastic policy σ (rows are probabilities; choosing the
     reset action, which σ gives a state with no tried action, ends the episode
     with code RESET: that step is no observation and must not be counted).
+
+    With a device `mesh` (mjx_standup.shard) the program is a `shard_map` over
+    the robot axis: every device plays its own B / n robots to their end (its own
+    `while_loop`, stopping when its robots are done) with no collective at all;
+    keys, group and params come sharded, values, table and grid replicated, and
+    the records leave sharded along B.
     """
     scripted = jnp.asarray(SCRIPTED, jnp.int32)
     n = len(SCRIPTED)
