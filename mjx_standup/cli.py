@@ -448,10 +448,29 @@ def _devices(args) -> None:
         shard.devices()  # checks $MJX_STANDUP_DEVICES
 
 
+def _compile_cache() -> None:
+    """JAX's persistent compilation cache under the user's cache directory, so a
+    second run skips MJX's minutes of compiling: $JAX_COMPILATION_CACHE_DIR if
+    set, else $XDG_CACHE_HOME (or ~/.cache)/mjx-standup/jax;
+    MJX_STANDUP_COMPILE_CACHE=off turns it off."""
+    if os.environ.get("MJX_STANDUP_COMPILE_CACHE", "").lower() in ("off", "0", "no"):
+        return
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # JAX reads it itself
+    import jax
+
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    jax.config.update(
+        "jax_compilation_cache_dir", os.path.join(base, "mjx-standup", "jax")
+    )
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from mjx_standup import set_dtype
+
+    _compile_cache()
     from mjx_standup.verify.explicit import ModelFileError
 
     try:

@@ -174,3 +174,24 @@ def test_repair_writes_a_policy_csv_that_reads_back(tmp_path):
     again = cli("repair", mdp, lab, "--policy", str(out), "--json")
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["before"] == pytest.approx(res["after"], abs=1e-8)
+
+
+def test_compile_cache_goes_to_the_user_cache_unless_told(monkeypatch, tmp_path):
+    import jax
+
+    from mjx_standup import cli as C
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+        monkeypatch.setenv("MJX_STANDUP_COMPILE_CACHE", "off")
+        C._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == before
+        monkeypatch.delenv("MJX_STANDUP_COMPILE_CACHE")
+        C._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == str(
+            tmp_path / "mjx-standup" / "jax"
+        )
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
