@@ -4,6 +4,8 @@
 #
 #   bash sweeps/gpu_paper.sh learn   # statespace + learn (paper presets) + benches
 #   bash sweeps/gpu_paper.sh sweep   # the paper sweep on runs/gpu/learn
+#   bash sweeps/gpu_paper.sh short   # all of it cut to one call: pipe, a short
+#                                    # learn, a 3-iteration one-seed sweep
 #
 # Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
 # into $OUT/results.tar.gz at the end (also after a stage ran out of time). The run
@@ -71,8 +73,17 @@ sweep)
   stage sweep 560 $MJX sweep --preset paper --run runs/gpu/learn \
     --out runs/gpu/sweep $resume
   ;;
+short)
+  stage statespace 150 $MJX statespace --preset paper --out runs/gpu/learn --json
+  stage learn 150 $MJX learn --preset paper --checkpoint-every 1 \
+    --out runs/gpu/learn --json
+  stage sweep 200 $MJX sweep --preset paper --run runs/gpu/learn --seeds 1 \
+    --iterations 3 --out runs/gpu/sweep
+  stage reliability 80 python3 -m sweeps.standup_reliability --robots 1024 \
+    --processes 16 --out runs/gpu/reliability.json
+  ;;
 *)
-  log "unknown stage list: $1 (learn or sweep)"
+  log "unknown stage list: $1 (learn, sweep or short)"
   exit 2
   ;;
 esac
