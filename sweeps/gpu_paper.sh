@@ -74,13 +74,15 @@ sweep)
     --out runs/gpu/sweep $resume
   ;;
 short)
-  stage statespace 150 $MJX statespace --preset paper --out runs/gpu/learn --json
-  stage learn 150 $MJX learn --preset paper --checkpoint-every 1 \
+  # Shares of LIMIT: pipe 30 %, learn 24 %, sweep 33 %, reliability 13 %.
+  stage statespace $((LIMIT * 30 / 100)) $MJX statespace --preset paper \
     --out runs/gpu/learn --json
-  stage sweep 200 $MJX sweep --preset paper --run runs/gpu/learn --seeds 1 \
-    --iterations 3 --out runs/gpu/sweep
-  stage reliability 80 python3 -m sweeps.standup_reliability --robots 1024 \
-    --processes 16 --out runs/gpu/reliability.json
+  stage learn $((LIMIT * 24 / 100)) $MJX learn --preset paper --checkpoint-every 1 \
+    --out runs/gpu/learn --json
+  stage sweep $((LIMIT * 33 / 100)) $MJX sweep --preset paper --run runs/gpu/learn \
+    --seeds 1 --iterations 3 --out runs/gpu/sweep
+  stage reliability $((LIMIT * 13 / 100)) python3 -m sweeps.standup_reliability \
+    --robots 1024 --processes 16 --out runs/gpu/reliability.json
   ;;
 *)
   log "unknown stage list: $1 (learn, sweep or short)"
