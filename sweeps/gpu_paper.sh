@@ -16,6 +16,9 @@ mkdir -p "$OUT" runs/gpu
 START=$(date +%s)
 LIMIT=${LIMIT:-575}
 export PYTHONUNBUFFERED=1
+# Other processes on the GPU (e.g. MuJoCo C workers that import JAX) must not
+# find it preallocated.
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ -d .whl_sim ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir \
     --upgrade --target /tmp/site .whl_sim/*.whl || exit 1

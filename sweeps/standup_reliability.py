@@ -38,9 +38,18 @@ def _one_c(job):
     return out, len(SCRIPTED)
 
 
+def _cpu_only():
+    # The MuJoCo C workers import JAX (fault parameters are JAX arrays): on a GPU
+    # machine each would otherwise preallocate most of the GPU's memory (16 of
+    # them ran out on an H100). They need no accelerator.
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")  # before any backend starts
+
+
 def run_c(seeds, noise, frictions, processes):
     ctx = mp.get_context("spawn")  # JAX is multithreaded: never fork it
-    with ctx.Pool(processes) as pool:
+    with ctx.Pool(processes, initializer=_cpu_only) as pool:
         res = pool.map(
             _one_c, [(int(s), noise, float(f)) for s, f in zip(seeds, frictions)]
         )
