@@ -48,11 +48,13 @@ def _env_limit() -> int | None:
     raw = os.environ.get("MJX_STANDUP_DEVICES", "")
     if not raw:
         return None
+    have = len(jax.devices())
     try:
         n = int(raw)
     except ValueError:
-        msg = f"MJX_STANDUP_DEVICES must be an integer, got {raw!r}"
-        raise ValueError(msg) from None
+        n = 0
+    if not 1 <= n <= have:
+        raise ValueError(f"MJX_STANDUP_DEVICES must be in 1..{have} here, got {raw!r}")
     return n
 
 
@@ -60,8 +62,6 @@ def devices() -> list:
     """The devices robots are spread over (global devices under jax.distributed)."""
     n = _limit if _limit is not None else _env_limit()
     every = jax.devices()
-    if n is not None and not 1 <= n <= len(every):
-        raise ValueError(f"devices must be in 1..{len(every)} here, got {n}")
     return every[: n or len(every)]
 
 

@@ -99,8 +99,11 @@ def test_device_limit_is_checked():
 
 def test_device_limit_from_the_environment(monkeypatch):
     monkeypatch.setenv("MJX_STANDUP_DEVICES", "two")
-    with pytest.raises(ValueError, match="MJX_STANDUP_DEVICES must be an integer"):
+    with pytest.raises(ValueError, match="MJX_STANDUP_DEVICES must be in 1..1"):
         shard.devices()
+    monkeypatch.setenv("MJX_STANDUP_DEVICES", "3")
+    with pytest.raises(ValueError, match="MJX_STANDUP_DEVICES must be in 1..1"):
+        shard.count()
     monkeypatch.setenv("MJX_STANDUP_DEVICES", "1")
     assert shard.count() == 1
 
