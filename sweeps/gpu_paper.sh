@@ -2,11 +2,15 @@
 # The paper-scale GPU runs of BENCHMARKS.md, in stages with deadlines, for the device
 # tool (one call = one stage list; at most 10 minutes a call). Usage, on the device:
 #
-#   bash sweeps/gpu_paper.sh learn   # statespace + learn (paper presets) + benches
+#   bash sweeps/gpu_paper.sh learn   # statespace + learn (paper presets)
 #   bash sweeps/gpu_paper.sh sweep   # the paper sweep on runs/gpu/learn
+#   bash sweeps/gpu_paper.sh bench   # reliability, bench_sim in both floats, scaling
 #   bash sweeps/gpu_paper.sh short   # all of it cut to one call: pipe, a short
 #                                    # learn, a 3-iteration one-seed sweep
 #
+# The paper pipe alone took about 245 s on an H100 (BENCHMARKS.md), so `learn` and
+# `sweep` are two calls: make the second within the machine's 30 s idle time, or
+# `sweep` learns a short run first.
 # Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
 # into $OUT/results.tar.gz at the end (also after a stage ran out of time). The run
 # directory runs/gpu stays on a warm machine for the next call.
@@ -56,19 +60,25 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
 
 case ${1:-learn} in
 learn)
-  stage statespace 200 $MJX statespace --preset paper --out runs/gpu/learn --json
-  stage learn 240 $MJX learn --preset paper --checkpoint-every 2 \
+  stage statespace 330 $MJX statespace --preset paper --out runs/gpu/learn --json
+  stage learn 600 $MJX learn --preset paper --checkpoint-every 2 \
     --out runs/gpu/learn --json
+  ;;
+bench)
   stage reliability 90 python3 -m sweeps.standup_reliability --robots 1024 \
     --processes 16 --out runs/gpu/reliability.json
-  stage bench_sim 120 python3 -m sweeps.bench_sim --batch 8192 --threads 16 \
-    --out runs/gpu/bench_sim_float64.json
+  for p in float64 float32; do
+    stage bench_sim_$p 150 python3 -m sweeps.bench_sim --batch 1024,8192 \
+      --threads 16 --dtype $p --out runs/gpu/bench_sim_$p.json
+  done
+  stage scaling 150 python3 -m sweeps.bench_scaling --devices 1,2,4,8 \
+    --batch 4096 --out runs/gpu/scaling.json
   ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
-    stage statespace 200 $MJX statespace --preset paper --out runs/gpu/learn --json
-    stage learn 120 $MJX learn --preset paper --episodes 16384 --checkpoint-every 2 \
+    stage statespace 330 $MJX statespace --preset paper --out runs/gpu/learn --json
+    stage learn 100 $MJX learn --preset paper --episodes 16384 --checkpoint-every 1 \
       --out runs/gpu/learn --json
   fi
   resume=""
@@ -88,7 +98,7 @@ short)
     --robots 1024 --processes 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep or short)"
+  log "unknown stage list: $1 (learn, sweep, bench or short)"
   exit 2
   ;;
 esac
