@@ -355,6 +355,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
     d.add_argument("--processes", type=int, metavar="N", help="processes in all")
     d.add_argument("--process-id", type=int, dest="process_id", metavar="I")
+    d.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join with the values JAX finds itself (e.g. under SLURM)",
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     c = sub.add_parser("check", help="P(F label) of a DTMC in Storm's explicit format")
@@ -432,11 +437,15 @@ def _devices(args) -> None:
     from mjx_standup import shard
 
     many = (args.coordinator, args.processes, args.process_id)
-    if any(v is not None for v in many):
-        if any(v is None for v in many):
-            raise UserError("--coordinator, --processes and --process-id go together")
-        if not 0 <= args.process_id < args.processes:
-            raise UserError(f"--process-id must be in 0..{args.processes - 1}")
+    if args.distributed or any(v is not None for v in many):
+        if not args.distributed and any(v is None for v in many):
+            raise UserError(
+                "--coordinator, --processes and --process-id go together "
+                "(or --distributed, for JAX's cluster detection)"
+            )
+        if args.processes is not None and args.process_id is not None:
+            if not 0 <= args.process_id < args.processes:
+                raise UserError(f"--process-id must be in 0..{args.processes - 1}")
         try:
             shard.initialize_distributed(*many)
         except Exception as e:  # JAX's own message says what failed

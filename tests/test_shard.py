@@ -188,3 +188,28 @@ def test_two_processes_under_jax_distributed_match_one(tmp_path):
     c = M.add(M.Counts.empty(64, 3), s, a, s2)
     for g, w in zip(got["counts"], c.arrays()):
         np.testing.assert_array_equal(np.asarray(g), w)
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--processes", "2"], ["go together"]),
+        (
+            ["--coordinator", "localhost:1", "--processes", "2", "--process-id", "5"],
+            ["--process-id must be in 0..1"],
+        ),
+        (["--distributed"], ["jax.distributed"]),
+    ],
+)
+def test_cli_distributed_options_are_one_line(args, words):
+    proc = subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", *args, "scripted"],
+        capture_output=True,
+        text=True,
+        env=_env(1),
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert all(w in lines[0] for w in words), lines[0]
