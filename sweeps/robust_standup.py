@@ -9,9 +9,12 @@ score. The robots' states before the first changed position are cached
 - `--mode single`: for each position in [first, last), try all 729 increment
   actions there (coordinate descent, `--passes` sweeps).
 - `--mode pairs`: change one group by ±1 at two positions in [first, last).
+- `--mode insert`: one extra action (any of the 728 non-null increments) inserted
+  before position i, for every i in [first, last]: sequences one step longer.
 
 This is how the sim issue's note checked that no single-step or paired-step change
-of sim/scripted.py is more robust (12 robots, positions 3-13 and 7-13).
+of sim/scripted.py is more robust (12 robots, positions 3-13 and 7-13), and no
+one-step insertion before steps 8-12 (`--mode insert --first 7 --last 11`).
 
     python -m sweeps.robust_standup --mode single --first 8 --last 14 --robots 12
 """
@@ -104,7 +107,7 @@ def neighbours(a: int) -> list[int]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mode", choices=["single", "pairs"], default="single")
+    ap.add_argument("--mode", choices=["single", "pairs", "insert"], default="single")
     ap.add_argument("--sequence", help="comma-separated ids (default: scripted)")
     ap.add_argument("--first", type=int, default=8)
     ap.add_argument("--last", type=int, default=len(SCRIPTED))
@@ -129,6 +132,19 @@ def main(argv=None):
                     seq[i] = best[0]
                 log.append(dict(position=i, base=base, best=res, action=seq[i]))
                 print(json.dumps(log[-1]), f"{time.time() - t0:.0f}s", flush=True)
+    elif args.mode == "insert":
+        suf = seq[args.first :]
+        cands = [
+            suf[: i - args.first] + [a] + suf[i - args.first :]
+            for i in range(args.first, args.last + 1)
+            for a in range(729)
+            if a != 364
+        ]
+        base, best, res = _search(seq, args.first, cands, args.robots, args.processes)
+        if res > base:
+            seq = seq[: args.first] + best
+        log.append(dict(candidates=len(cands), base=base, best=res))
+        print(json.dumps(log[-1]), f"{time.time() - t0:.0f}s", flush=True)
     else:
         suf = seq[args.first :]
         span = range(args.last - args.first)

@@ -22,7 +22,11 @@ quasi-static squat still leaves it behind them. With ±2° initial joint noise a
 friction ±20 % it reaches the goal in 10 of 64 rollouts in MuJoCo C and in MJX
 (sweeps/standup_reliability.py; BENCHMARKS.md); friction alone off by 10 % already
 makes it fall back. Single-step and paired-step searches around it (12 perturbed
-robots, sweeps/robust_standup.py) found nothing more robust. The goal rule
+robots, sweeps/robust_standup.py) found nothing more robust, nor did one extra
+step: of the 3,640 sequences with one of the 728 increments inserted before step
+8, 9, 10, 11 or 12, none kept the unperturbed goal and none reached the goal on
+more than 3 of the 12 robots (this sequence: 4; `--mode insert --first 7 --last
+11`, 544 s on 2 cores). The goal rule
 (sim/task.py) is not loosened. Rounding matters as much: in float32, 16 identical
 unperturbed robots in one MJX batch on a CPU fell back where one robot alone stood
 up; in float64 (the command line's default, `mjx_standup.set_dtype`) all 16 stand
