@@ -478,9 +478,9 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from mjx_standup import set_dtype
+    from mjx_standup.verify.explicit import ModelFileError
 
     _compile_cache()
-    from mjx_standup.verify.explicit import ModelFileError
 
     try:
         set_dtype(args.dtype)

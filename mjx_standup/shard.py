@@ -127,18 +127,23 @@ def put_replicated(tree):
     return jax.tree_util.tree_map(lambda x: _put(x, rep), tree)
 
 
-@functools.lru_cache(maxsize=16)
-def _robot_program(fn, mesh_: Mesh | None):
+def program(fn, mesh_: Mesh | None, in_specs, out_specs):
+    """`jit(fn)`, or with a mesh `jit(shard_map(fn))` with these specs: each device
+    runs `fn` on its own shards, with no collective unless `fn` asks for one."""
     if mesh_ is None:
         return jax.jit(fn)
-    robots = P(AXIS)
     # check_vma=False: MJX's solver has lax.cond branches that mix per-device and
     # shared values, which the varying-axis check rejects.
     return jax.jit(
         jax.shard_map(
-            fn, mesh=mesh_, in_specs=robots, out_specs=robots, check_vma=False
+            fn, mesh=mesh_, in_specs=in_specs, out_specs=out_specs, check_vma=False
         )
     )
+
+
+@functools.lru_cache(maxsize=16)
+def _robot_program(fn, mesh_: Mesh | None):
+    return program(fn, mesh_, P(AXIS), P(AXIS))
 
 
 def robot_program(fn):

@@ -45,7 +45,7 @@ def main(run: str, out: str) -> None:
     # The compiled sharded episode program of that run, for its collectives.
     table, grid, _ = pipe.load(os.path.join(run, "states.npz"))
     b = shard.padded(loop.chunk_size(cfg.batch))
-    fn = loop._episode_fn(env, b, cfg.max_steps, cfg.rewards, shard.mesh())
+    fn = loop._episode_fn(env, cfg.max_steps, cfg.rewards, shard.mesh())
     values, table, grid = shard.put_replicated(
         (jnp.zeros((1, int(table.n), 730), jnp.float32), table, grid)
     )

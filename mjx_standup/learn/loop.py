@@ -124,9 +124,7 @@ def _reward(code, rw: Rewards):
 
 
 @functools.lru_cache(maxsize=8)
-def _episode_fn(
-    env: StandupEnv, batch: int, max_steps: int, rewards: Rewards, mesh=None
-):
+def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
 
     One program serves learning and monitoring. Robot b uses its own key (reset,
@@ -204,21 +202,9 @@ def _episode_fn(
         )
         return carry[4]
 
-    if mesh is None:
-        return jax.jit(run)
     robots, shared = P(shard.AXIS), P()
-    return jax.jit(
-        jax.shard_map(
-            run,
-            mesh=mesh,
-            in_specs=(robots, shared, robots) + (shared,) * 5 + (robots,),
-            out_specs=P(None, shard.AXIS),
-            # MJX's solver has lax.cond branches that mix per-device and shared
-            # values, which the varying-axis check rejects; every robot's values
-            # are per device here anyway.
-            check_vma=False,
-        )
-    )
+    in_specs = (robots, shared, robots) + (shared,) * 5 + (robots,)
+    return shard.program(run, mesh, in_specs, P(None, shard.AXIS))
 
 
 def per_robot(params: EnvParams, batch: int) -> EnvParams:
@@ -254,7 +240,7 @@ def play(
     """
     batch = int(jnp.shape(group)[0])
     size = shard.padded(chunk_size(batch))
-    fn = _episode_fn(env, size, max_steps, rewards, shard.mesh())
+    fn = _episode_fn(env, max_steps, rewards, shard.mesh())
     group = jnp.asarray(group, jnp.int32)
     scalars = (jnp.float32(epsilon), jnp.int32(sample_mode), jnp.int32(start_mode))
     shared = shard.put_replicated((values, table, grid))
