@@ -5,6 +5,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -35,11 +36,12 @@ SHORT = [
 ]
 T = len(SCRIPTED)
 # One compiled batch serves every test: the fault robots play SHORT and then stand
-# still (null actions); the last robot plays the scripted stand-up, unperturbed.
-# (Under perturbations it is not reliable yet: sweeps/standup_reliability.py.)
+# still (null actions); the next robot plays the scripted stand-up, unperturbed,
+# and the last three play it perturbed (±2° joint noise, friction × 0.8, 1.0, 1.2).
 ACTIONS = [row + [C.NULL_ACTION] * (T - len(row)) for row in SHORT]
-ACTIONS += [list(SCRIPTED)]
+ACTIONS += [list(SCRIPTED)] * 4
 STANDUP = len(SHORT)  # row of the stand-up
+PERTURBED = {STANDUP + 1: 0.8, STANDUP + 2: 1.0, STANDUP + 3: 1.2}  # row: friction
 
 
 @pytest.fixture(scope="module")
@@ -47,12 +49,17 @@ def batch():
     env = StandupEnv()
     params = [EnvParams.default(parse_fault(f)) for f in FAULTS]
     params += [EnvParams.default()]
+    params += [
+        EnvParams.default(joint_noise=math.radians(2), friction=f)
+        for f in PERTURBED.values()
+    ]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
     keys = jax.random.split(jax.random.PRNGKey(0), len(ACTIONS))
     final, (obs, outcome, height, periods) = batch_rollout(
         env, keys, jnp.asarray(ACTIONS, jnp.int32), stacked, batched_params=True
     )
-    return env, np.asarray(obs), np.asarray(outcome), np.asarray(height), final
+    start = np.asarray(jax.vmap(env.reset)(keys, stacked).data.qpos)
+    return env, np.asarray(obs), np.asarray(outcome), np.asarray(height), final, start
 
 
 def joint(obs, name):
@@ -60,7 +67,7 @@ def joint(obs, name):
 
 
 def test_mjx_matches_mujoco_c_step_by_step(batch):
-    env, obs, outcome, height, _ = batch
+    env, obs, outcome, height, *_ = batch
     cpu = CpuStandup()
     for t, a in enumerate(SHORT[0]):
         cpu.step(a)
@@ -91,7 +98,7 @@ def test_partial_knees_reach_half_the_step(batch):
 
 
 def test_reset_action_ends_and_freezes_the_episode(batch):
-    _, obs, outcome, height, final = batch
+    _, obs, outcome, height, final, _ = batch
     assert outcome[3].tolist() == [task.RUNNING] + [task.RESET] * (T - 1)
     np.testing.assert_array_equal(obs[3, 1], obs[3, -1])
     assert int(final.steps[3]) == 1
@@ -103,7 +110,7 @@ def test_faulty_action_collides(batch):
 
 
 def test_scripted_standup_reaches_the_goal_in_mjx(batch):
-    env, obs, outcome, height, final = batch
+    env, obs, outcome, height, final, _ = batch
     assert outcome[STANDUP, -1] == task.GOAL, outcome[STANDUP].tolist()
     # Nothing terminal happened on the way.
     assert (outcome[STANDUP, :-1] == task.RUNNING).all(), outcome[STANDUP].tolist()
@@ -113,9 +120,23 @@ def test_scripted_standup_reaches_the_goal_in_mjx(batch):
 
 def test_scripted_standup_tracks_mujoco_c(batch):
     """Same sequence in plain MuJoCo C: goal too, and heights agree step by step."""
-    _, _, _, height, _ = batch
+    _, _, _, height, *_ = batch
     cpu = CpuStandup()
     for t, a in enumerate(SCRIPTED):
         out = cpu.step(a)
         assert height[STANDUP, t] == pytest.approx(cpu.data.qpos[2], abs=0.02), t
     assert out == task.GOAL
+
+
+def test_perturbed_robots_stand_up_in_mjx_and_in_mujoco_c_alike(batch):
+    """Pinned perturbed robots: same start in both backends, same outcome."""
+    _, _, outcome, height, _, start = batch
+    for row, friction in PERTURBED.items():
+        assert outcome[row, -1] == task.GOAL, (row, outcome[row].tolist())
+        cpu = CpuStandup(friction=friction)
+        cpu.data.qpos[:] = start[row]
+        mujoco.mj_forward(cpu.model, cpu.data)
+        for t, a in enumerate(SCRIPTED):
+            out = cpu.step(a)
+            assert height[row, t] == pytest.approx(cpu.data.qpos[2], abs=0.02), t
+        assert out == task.GOAL

@@ -73,9 +73,13 @@ def test_lying_face_down_is_fallen(env):
     assert not pose(env, about([0, 1, 0], -90), 0.07)["fallen"]  # supine
 
 
-def test_head_on_the_floor_is_fallen(env):
-    # Upside down with the top of the head (0.061 above the origin) at z = -0.001.
-    assert pose(env, about([1, 0, 0], 180), 0.06)["fallen"]
+def test_head_on_the_floor_is_fallen_once_risen(env):
+    # Upside down with the top of the head (0.084 above the origin) at z = -0.001.
+    h = env.spec.standing_height
+    assert pose(env, about([1, 0, 0], 180), 0.083, peak=h)["fallen"]
+    # Still lying (never risen to half the standing height): a head that rests on
+    # the floor is no fall.
+    assert not pose(env, about([1, 0, 0], 180), 0.083, peak=0.1)["fallen"]
 
 
 def test_collapse_after_rising_is_fallen(env):

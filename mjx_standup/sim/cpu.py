@@ -1,7 +1,8 @@
 """The same environment on MuJoCo C (`mujoco.MjData`), for one robot on the host.
 
-Semantics are those of `sim/env.py` (targets, settling rule, terminal rules from
-`sim/task.py`), so the two backends can be compared step by step. Used by
+Semantics are those of `sim/env.py` (goals and setpoints from `sim/motion.py`,
+settling rule, terminal rules from `sim/task.py`), so the two backends can be
+compared step by step. Used by
 `mjx-standup scripted --backend mujoco`, by rendering and by the tests.
 """
 
@@ -13,7 +14,7 @@ import mujoco
 import numpy as np
 
 from mjx_standup.sim import constants as C
-from mjx_standup.sim import task
+from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
 from mjx_standup.sim.base import load_model, robot_spec
 
@@ -40,10 +41,17 @@ class CpuFault:
 
 class CpuStandup:
     def __init__(
-        self, model_path=None, fault=None, joint_noise=0.0, friction=1.0, seed=0
+        self,
+        model_path=None,
+        fault=None,
+        joint_noise=0.0,
+        friction=1.0,
+        seed=0,
+        motion_cfg: motion.MotionConfig | None = None,
     ):
         from mjx_standup.sim.faults import FaultParams
 
+        self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
         self.model = load_model(model_path)
         if friction != 1.0:
             self.model.geom_friction[:, 0] *= friction
@@ -52,6 +60,8 @@ class CpuStandup:
             fault if fault is not None else FaultParams.none()
         )
         self.joint_noise = joint_noise
+        self.commanded = np.zeros(18)
+        self.commanded[self.spec.group_joint.ravel()] = 1.0
         self.substeps = int(round(C.CONTROL_PERIOD_S / self.model.opt.timestep))
         self.rng = np.random.default_rng(seed)
         self.reset()
@@ -65,6 +75,9 @@ class CpuStandup:
         self.outcome = task.RUNNING
         self.steps = 0
         self.periods = 0
+        self.goal = np.zeros(18)
+        self.setpoint = np.zeros(18)
+        self.speed = np.zeros(18)
         return self.obs()
 
     def raw(self) -> np.ndarray:
@@ -103,17 +116,27 @@ class CpuStandup:
             g2,
         )
 
-    def targets(self, action: int) -> np.ndarray:
+    def command(self, action: int) -> tuple[np.ndarray, np.ndarray]:
+        """(new goal, this action's target) [18] for an increment action."""
         s, f = self.spec, self.fault
         q = self.data.qpos[s.qpos_adr].copy()
         vec = decode(int(action)).astype(float)
         dq = np.zeros(18)
         dq[s.group_joint[:, 0]] = vec
         dq[s.group_joint[:, 1]] = vec
+        goal = motion.command(
+            np, self.motion, self.goal, q, dq, f.gain, s.lo, s.hi, self.commanded
+        )
         offset = self.rng.uniform(-1.0, 1.0, 18) * f.noise
-        target = q + C.STEP_RAD * dq * f.gain + offset
-        target[s.held_joint] = 0.0
-        return np.clip(target, s.lo, s.hi) * f.enabled
+        return goal, np.clip(goal + offset * self.commanded, s.lo, s.hi)
+
+    def _physics_step(self, target):
+        cfg, dt = self.motion, self.model.opt.timestep
+        self.setpoint, self.speed = motion.setpoint_step(
+            np, self.setpoint, self.speed, target, cfg.speed, cfg.accel, dt
+        )
+        self.data.ctrl[self.spec.actuator] = self.setpoint * self.fault.enabled
+        mujoco.mj_step(self.model, self.data)
 
     def step(self, action: int) -> int:
         """Apply one action (0..729); returns the outcome code."""
@@ -122,16 +145,19 @@ class CpuStandup:
         if action == C.RESET_ACTION:
             self.outcome = task.RESET
             return self.outcome
-        self.data.ctrl[self.spec.actuator] = self.targets(action)
+        self.goal, target = self.command(action)
+        cfg = self.motion
         prev = self.raw()
-        for k in range(C.MAX_PERIODS):  # noqa: B007 (read after the loop)
+        for k in range(cfg.max_periods):  # noqa: B007 (read after the loop)
             for _ in range(self.substeps):
-                mujoco.mj_step(self.model, self.data)
-            now = self.raw()
-            moving = np.max(np.abs(now - prev)) >= C.STATIONARY_TOL
-            prev = now
-            if not moving:
-                break
+                self._physics_step(target)
+            if cfg.settle:
+                now = self.raw()
+                moving = np.max(np.abs(now - prev)) >= C.STATIONARY_TOL
+                arrived = (self.setpoint == target).all() and not self.speed.any()
+                prev = now
+                if not moving and arrived:
+                    break
         self.periods = k + 1
         self.steps += 1
         self.peak = max(self.peak, float(self.data.qpos[2]))

@@ -1,13 +1,15 @@
 """The stand-up environment on MJX: pure `reset(key, params)` / `step(state, action,
-params)` for one robot, lifted with `jax.vmap` (STYLE.md rules 1-3).
+params)` for one robot, lifted with `jax.vmap`.
 
-One action step (REFERENCE.md "Executing an action"): for every commanded joint,
-target = measured angle + 30°·a_i (times a partial fault's fraction, plus a random
-fault's offset), held joints target 0, disabled actuators target 0; then control
-periods of 50 ms are simulated until the observation changes by less than 0.01
-between periods or 20 periods have passed. Under `vmap` the bounded `while_loop`
-lets each robot of a batch settle independently (finished robots are frozen).
-Once an episode has an outcome, further steps leave the state unchanged.
+One action step (sim/motion.py says why and how): the action's increments (times a
+partial fault's fraction) move the commanded joints' goals, a random fault's offset
+is added to this action's target, held joints keep goal 0; every physics step the
+servo setpoints follow their trapezoidal profile toward the target, and disabled
+actuators hold 0. An action lasts `MotionConfig.periods` control periods of 50 ms,
+or, with `periods=0`, until the setpoints have arrived and the observation changes
+by less than 0.01 between periods (at most 20 periods); under `vmap` the bounded
+`while_loop` lets each robot of a batch settle independently. Once an episode has
+an outcome, further steps leave the state unchanged.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 # MJX prints "Failed to import warp" to stdout when the optional Warp backend is not
@@ -29,7 +30,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 from mjx_standup.sim import constants as C
-from mjx_standup.sim import task
+from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
 from mjx_standup.sim.base import load_model, robot_spec
 from mjx_standup.sim.faults import FaultParams
@@ -72,6 +73,9 @@ class EnvState:
     periods: jax.Array  # [] int32, control periods the last action took
     peak: jax.Array  # [] highest torso height so far
     key: jax.Array  # PRNG key for random faults
+    goal: jax.Array  # [18] commanded joint goals (no random offset)
+    setpoint: jax.Array  # [18] servo setpoints
+    speed: jax.Array  # [18] setpoint velocities (rad/s)
 
     def replace(self, **kw) -> EnvState:
         return dataclasses.replace(self, **kw)
@@ -80,7 +84,8 @@ class EnvState:
 class StandupEnv:
     """Holds the static model; `reset` and `step` are pure and jittable."""
 
-    def __init__(self, model_path=None):
+    def __init__(self, model_path=None, motion_cfg: motion.MotionConfig | None = None):
+        self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
         self.mj_model = load_model(model_path)
         self.spec = robot_spec(self.mj_model)
         # Under jax.distributed the default device may be another host's: the
@@ -95,6 +100,9 @@ class StandupEnv:
         self._group = jnp.asarray(s.group_joint)
         self._held = jnp.asarray(s.held_joint)
         self._lo, self._hi = jnp.asarray(s.lo), jnp.asarray(s.hi)
+        commanded = np.zeros(18)
+        commanded[s.group_joint.ravel()] = 1.0
+        self._commanded = jnp.asarray(commanded)
         self._data0 = mjx.make_data(self.mx, device=here)
 
     # -------------------------------------------------------------- helpers
@@ -131,16 +139,25 @@ class StandupEnv:
             c.geom2,
         )
 
-    def targets(self, q, action, fault, key):
-        """Position targets [18] for an increment action from measured angles q."""
+    def command(self, goal, q, action, fault, key):
+        """(new goal, this action's target) [18] for an increment action."""
         vec = decode(jnp.clip(action, 0, C.N_INCREMENT_ACTIONS - 1)).astype(q.dtype)
         dq = jnp.zeros(18, q.dtype)
         dq = dq.at[self._group[:, 0]].set(vec).at[self._group[:, 1]].set(vec)
+        goal = motion.command(
+            jnp,
+            self.motion,
+            goal,
+            q,
+            dq,
+            fault.gain,
+            self._lo,
+            self._hi,
+            self._commanded,
+        )
         offset = jax.random.uniform(key, (18,), q.dtype, -1.0, 1.0) * fault.noise
-        target = q + C.STEP_RAD * dq * fault.gain + offset
-        target = target.at[self._held].set(0.0)
-        target = jnp.clip(target, self._lo, self._hi)
-        return target * fault.enabled  # a dead servo holds its zero position
+        target = jnp.clip(goal + offset * self._commanded, self._lo, self._hi)
+        return goal, target
 
     # ------------------------------------------------------------------ api
     # Every matmul at full float32 precision: on GPUs, JAX's default (TF32 on
@@ -162,6 +179,9 @@ class StandupEnv:
             periods=jnp.int32(0),
             peak=d.qpos[2],
             key=k_state,
+            goal=jnp.zeros(18, qpos.dtype),
+            setpoint=jnp.zeros(18, qpos.dtype),
+            speed=jnp.zeros(18, qpos.dtype),
         )
 
     def _model(self, params):
@@ -170,34 +190,52 @@ class StandupEnv:
 
     def _act(self, state: EnvState, action, params: EnvParams) -> EnvState:
         model = self._model(params)
+        cfg = self.motion
         key, k_act = jax.random.split(state.key)
         d = state.data
-        target = self.targets(d.qpos[self._qpos_adr], action, params.fault, k_act)
-        d = d.replace(ctrl=d.ctrl.at[self._actuator].set(target))
-
-        def period(d):
-            return jax.lax.fori_loop(
-                0, self.substeps, lambda _, x: mjx.step(model, x), d
-            )
-
-        def cond(c):
-            _, _, k, moving = c
-            return moving & (k < C.MAX_PERIODS)
-
-        def body(c):
-            d, prev, k, _ = c
-            d = period(d)
-            now = self._raw(d)
-            moving = jnp.max(jnp.abs(now - prev)) >= C.STATIONARY_TOL
-            return d, now, k + 1, moving
-
-        d, _, k, _ = jax.lax.while_loop(
-            cond, body, (d, self._raw(d), jnp.int32(0), jnp.bool_(True))
+        goal, target = self.command(
+            state.goal, d.qpos[self._qpos_adr], action, params.fault, k_act
         )
+        dt = self.mj_model.opt.timestep
+        enabled = params.fault.enabled.astype(target.dtype)
+
+        def physics_step(_, c):
+            d, p, v = c
+            p, v = motion.setpoint_step(jnp, p, v, target, cfg.speed, cfg.accel, dt)
+            # A dead servo holds its zero position.
+            d = d.replace(ctrl=d.ctrl.at[self._actuator].set(p * enabled))
+            return mjx.step(model, d), p, v
+
+        def period(c):
+            return jax.lax.fori_loop(0, self.substeps, physics_step, c)
+
+        c0 = (d, state.setpoint, state.speed)
+        if cfg.settle:
+
+            def cond(c):
+                _, _, k, moving = c
+                return moving & (k < C.MAX_PERIODS)
+
+            def body(c):
+                dpv, prev, k, _ = c
+                dpv = period(dpv)
+                now = self._raw(dpv[0])
+                arrived = jnp.all(dpv[1] == target) & jnp.all(dpv[2] == 0)
+                moving = jnp.max(jnp.abs(now - prev)) >= C.STATIONARY_TOL
+                return dpv, now, k + 1, moving | ~arrived
+
+            (d, p, v), _, k, _ = jax.lax.while_loop(
+                cond, body, (c0, self._raw(d), jnp.int32(0), jnp.bool_(True))
+            )
+        else:
+            d, p, v = jax.lax.fori_loop(
+                0, cfg.periods * self.substeps, physics_step, c0
+            )
+            k = jnp.int32(cfg.periods)
         peak = jnp.maximum(state.peak, d.qpos[2])
-        goal, fallen, collided, unstable = self._flags(d, peak)
+        is_goal, fallen, collided, unstable = self._flags(d, peak)
         collided = collided | params.fault.action_collides[action]
-        outcome = task.outcome(jnp, goal, fallen, collided, unstable)
+        outcome = task.outcome(jnp, is_goal, fallen, collided, unstable)
         return state.replace(
             data=d,
             obs=self._obs(d, params.fault),
@@ -206,6 +244,9 @@ class StandupEnv:
             periods=k,
             peak=peak,
             key=key,
+            goal=goal,
+            setpoint=p,
+            speed=v,
         )
 
     @_full_precision
@@ -244,12 +285,3 @@ def batch_rollout(env: StandupEnv, keys, actions, params, batched_params=False):
     return jax.vmap(lambda k, a, p: rollout(env, k, a, p), in_axes=(0, 0, axes))(
         keys, actions, params
     )
-
-
-def numpy_data(mj_model: mujoco.MjModel, d: mjx.Data) -> mujoco.MjData:
-    """An MjData holding an MJX state (for rendering and comparisons)."""
-    out = mujoco.MjData(mj_model)
-    out.qpos[:] = np.asarray(d.qpos)
-    out.qvel[:] = np.asarray(d.qvel)
-    mujoco.mj_forward(mj_model, out)
-    return out

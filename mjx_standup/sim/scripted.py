@@ -1,42 +1,49 @@
 """The scripted stand-up sequence for this MJCF, in the paper's action vocabulary.
 
-Fourteen coupled 30° steps (REFERENCE.md "Actions") stand the unperturbed robot up
-from the supine T-pose to the goal in MuJoCo C and in MJX (tests/test_sim_env.py).
-It was derived from the reference's 13-step sequence, whose steps 4-8 it keeps
-verbatim (the paper's fault actions 579 and 337 are among them); the knee sign is
-flipped because our knees flex forward, and the rise is re-made for this model with
-sweeps/explore_standup.py and the searches in sweeps/design_standup.py. The phases:
+Thirteen coupled 30° steps, as many as the paper's, stand the robot up from the
+supine T-pose to the goal (standing, every joint within 20° of zero) under the
+default action execution of sim/motion.py (setpoints at 3.09 rad/s with 0.256 s
+ramps, each action until settled, at most 20 control periods: the paper's rule).
 
-- 1-3 (475 ×3): shoulder_lateral +90° presses the arms into the floor while the hips
-  and knees flex 90°: the robot sits up on its hands.
-- 4-8 (579, 337 ×3, 581): the paper's steps 4-8. Hip extension lifts the seat: a
-  bridge on hands and feet, feet flat (ankle +60°).
-- 9-10 (654, 623): knees flex deeper while the hips and arms throw the torso
-  forward, over the feet: the robot flips into a squat on its feet alone.
-- 11 (77): hips and elbows flex, knees and ankles extend: it rises.
-- 12-14 (45, 253, 37): legs straighten and the arms come back to the T-pose.
+Goals of (shoulder_swing, shoulder_lateral, elbow, hip_swing, knee, ankle_swing)
+after each step, in degrees:
 
-STATUS: reliable only unperturbed. Steps 9-10 are a dynamic move: the centre of
-mass must cross over the feet on momentum, because at the hip and knee limits a
-quasi-static squat still leaves it behind them. With ±2° initial joint noise and
-friction ±20 % it reaches the goal in 10 of 64 rollouts in MuJoCo C and in MJX
-(sweeps/standup_reliability.py; BENCHMARKS.md); friction alone off by 10 % already
-makes it fall back. Single-step and paired-step searches around it (12 perturbed
-robots, sweeps/robust_standup.py) found nothing more robust, nor did one extra
-step: of the 3,640 sequences with one of the 728 increments inserted before step
-8, 9, 10, 11 or 12, none kept the unperturbed goal and none reached the goal on
-more than 3 of the 12 robots (this sequence: 4; `--mode insert --first 7 --last
-11`, 544 s on 2 cores). The goal rule
-(sim/task.py) is not loosened. Rounding matters as much: in float32, 16 identical
-unperturbed robots in one MJX batch on a CPU fell back where one robot alone stood
-up; in float64 (the command line's default, `mjx_standup.set_dtype`) all 16 stand
-up, as in MuJoCo C.
+    1  420  (-30,  30, 0, -30,  30,   0)  arms press into the floor, knees start
+    2  445  (-30,  30, 0, -30,  60,   0)
+    3  692  (  0,  60, 0, -30,  90,  30)  knees and ankles fold: feet under the seat
+    4  688  (  0,  60, 0, -30, 120,  60)
+    5  607  (  0,  60, 0, -30, 120,  90)  squat on feet and hands
+    6  282  (-30,  60, 0, -30,  90,  90)  the arms push the torso up over the feet
+    7  360  (-60,  30, 0, -30,  90,  90)
+    8  360  (-90,   0, 0, -30,  90,  90)  crouching on the feet alone
+    9  145  (-90, -30, 0,   0,  90,  60)  the torso rises
+   10  388  (-90, -60, 0,  30,  90,  60)  standing, knees bent (like Walk Ready)
+   11   53  (-60, -60, 0,   0,  60,  30)  straighten: hip, knee, ankle together
+   12  260  (-30, -30, 0, -30,  30,  30)
+   13   32  (  0,   0, 0,   0,   0,   0)  T-pose: the goal
+
+How it was found (sweeps/search_standup.py holds the search, and reproduces it):
+steps 1-10 track, on the 30° lattice of goals, the manufacturer's stand-up from
+supine (ROBOTIS's "B getup" page, docs/ROBOT.md) as its motion engine plays it;
+steps 11-13 are the lattice path to the T-pose, chosen among those whose postures
+keep the centre of mass within 3 cm of the feet's centre (feet flat), that reached
+the goal on every robot of the search's perturbed batch. Neither the paper's 13
+steps (made for its V-REP model) nor this project's earlier 14 steps reach the goal
+under this execution: the earlier sequence relied on 30° target jumps from the
+measured angles, at full servo torque.
+
+Measured (sweeps/standup_reliability.py, BENCHMARKS.md): 100 % goal at ±2° joint
+noise and friction × U(0.8, 1.2), and at ±5° / × U(0.6, 1.4), in MuJoCo C; MJX
+agrees robot by robot. It holds for setpoint speeds 2.0-3.09 rad/s and ramps
+0.256-0.5 s; at 3.5 rad/s it falls in most robots, and with 30° target jumps from
+the measured angles (`motion.PAPER`) in all of them.
+
+The paper's fault actions 579 = (-1,0,0,-1,0,1) and 337 = (0,0,0,-1,0,0) keep their
+ids, but neither is a step of this sequence. The paper chose them as the actions its
+learned policy executed most often; the fault names `action:top1` and
+`action:top2` make that choice on our learned policy (mjx_standup.monitor.catalogue).
 """
 
 from __future__ import annotations
 
-from mjx_standup.sim.actions import decode
-
-SCRIPTED = (475, 475, 475, 579, 337, 337, 337, 581, 654, 623, 77, 45, 253, 37)
-# (shoulder_swing, shoulder_lateral, elbow, hip_swing, knee, ankle_swing) per step.
-SCRIPTED_VECTORS = tuple(tuple(int(u) for u in decode(a)) for a in SCRIPTED)
+SCRIPTED = (420, 445, 692, 688, 607, 282, 360, 360, 145, 388, 53, 260, 32)

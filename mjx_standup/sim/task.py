@@ -8,11 +8,13 @@ Terminal rules (each tested on constructed poses in tests/test_sim_task.py):
   blow-up is its own outcome, never a silent success.
 - collided: a penetrating contact (dist < 0) between two robot geoms. Only the
   explicit self-collision <pair>s of the MJCF can produce such contacts.
-- fallen: the head touches the floor; or the torso lies on its side (|z-component
-  of the body y axis| > sin 60°); or it lies face down (body x axis pointing more
-  than 30° below the horizon); or it collapsed after rising (peak torso height
-  above 70 % of standing, now below 35 %). The supine start (body x up, torso
-  height ≈ 0.07 m) is none of these.
+- fallen: the head touches the floor after the torso has risen to half its
+  standing height (the supine robot's head rests on the floor whenever it rocks
+  back onto its shoulders, which is lying, not falling); or the torso lies on its
+  side (|z-component of the body y axis| > sin 60°); or it lies face down (body x
+  axis pointing more than 30° below the horizon); or it collapsed after rising
+  (peak torso height above 70 % of standing, now below 35 %). The supine start
+  (body x up, torso height ≈ 0.07 m) is none of these.
 - goal: torso upright within 15°, torso origin at ≥ 90 % of its standing height,
   and every joint within 20° of the zero pose (standing with outstretched arms, as
   the paper's goal state).
@@ -28,6 +30,7 @@ PRONE_LIMIT = -0.5
 GOAL_HEIGHT = 0.9
 GOAL_JOINT_TOL = math.radians(20.0)
 COLLAPSE_PEAK, COLLAPSE_NOW = 0.7, 0.35
+HEAD_RISEN = 0.5  # share of standing height risen after which the head may not touch
 MAX_QVEL = 100.0
 
 # Outcome codes.
@@ -57,7 +60,7 @@ def flags(xp, spec, xmat, height, peak, joints, qpos, qvel, dist, geom1, geom2):
     )
     h_stand = spec.standing_height
     fallen = (
-        xp.any(touching & head_floor)
+        (xp.any(touching & head_floor) & (peak > HEAD_RISEN * h_stand))
         | (xp.abs(xmat[2, 1]) > SIDE_SIN)
         | (xmat[2, 0] < PRONE_LIMIT)
         | ((peak > COLLAPSE_PEAK * h_stand) & (height < COLLAPSE_NOW * h_stand))

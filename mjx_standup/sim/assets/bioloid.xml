@@ -65,7 +65,11 @@
             mass="0.30"/>
       <geom name="pelvis" type="box" size="0.0325 0.0495 0.0215" pos="-0.006 0 -0.065"
             mass="0.10"/>
-      <geom name="head" type="box" size="0.027 0.0165 0.022" pos="-0.012 0 0.039"
+      <!-- Premium head shell (front + rear skins): 0.081 deep x 0.062 wide x 0.067 tall
+           [VL STL][DER], its base where the AX-S1 box's was, which puts the top of the
+           head 0.378 m above the soles (the kit's estimated 0.37-0.38 m). Supine, its
+           back stays 12 mm above the floor; a head that touches the floor is a fall. -->
+      <geom name="head" type="box" size="0.0405 0.031 0.0335" pos="-0.012 0 0.0505"
             mass="0.05" rgba="0.2 0.35 0.7 1"/>
       <site name="imu" pos="0 0 0"/>
 
@@ -79,7 +83,7 @@
           <geom name="right_upper_arm" type="capsule" fromto="0 -0.008 0 0 -0.058 0"
                 size="0.019" mass="0.0692"/>
           <body name="right_lower_arm" pos="0 -0.0675 0">
-            <joint name="right_elbow_joint" axis="0 0 -1" range="-1.8 1.8"/>
+            <joint name="right_elbow_joint" axis="0 0 -1" range="-1.83 1.8"/>
             <geom name="right_lower_arm" type="capsule" fromto="0 -0.012 0 0 -0.082 0"
                   size="0.017" mass="0.0718"/>
             <site name="right_hand" pos="0 -0.0985 0"/>
@@ -97,7 +101,7 @@
           <geom name="left_upper_arm" type="capsule" fromto="0 0.008 0 0 0.058 0"
                 size="0.019" mass="0.0692"/>
           <body name="left_lower_arm" pos="0 0.0675 0">
-            <joint name="left_elbow_joint" axis="0 0 1" range="-1.8 1.8"/>
+            <joint name="left_elbow_joint" axis="0 0 1" range="-1.83 1.8"/>
             <geom name="left_lower_arm" type="capsule" fromto="0 0.012 0 0 0.082 0"
                   size="0.017" mass="0.0718"/>
             <site name="left_hand" pos="0 0.0985 0"/>
@@ -111,7 +115,7 @@
         <geom class="noncolliding" type="sphere" size="0.012" pos="-0.02 0 -0.041"
               mass="0.01475"/>
         <body name="right_hip" pos="0 0 -0.05">
-          <joint name="right_hip_lateral_joint" axis="1 0 0" range="-0.8 0.8"/>
+          <joint name="right_hip_lateral_joint" axis="1 0 0" range="-1.34 0.8"/>
           <geom class="noncolliding" type="sphere" size="0.02" pos="-0.02 0 -0.0135"
                 mass="0.12329"/>
           <body name="right_thigh" pos="0 0 0">
@@ -123,11 +127,11 @@
               <geom name="right_shin" type="capsule" fromto="0 0 -0.012 0.0145 0 -0.056"
                     size="0.021" mass="0.07906"/>
               <body name="right_ankle" pos="0.0145 0 -0.071">
-                <joint name="right_ankle_swing_joint" axis="0 -1 0" range="-1.6 1.6"/>
+                <joint name="right_ankle_swing_joint" axis="0 -1 0" range="-1.6 1.73"/>
                 <geom class="noncolliding" type="sphere" size="0.02" pos="-0.017 0 0.013"
                       mass="0.12329"/>
                 <body name="right_foot" pos="0 0 0">
-                  <joint name="right_ankle_lateral_joint" axis="1 0 0" range="-0.8 0.8"/>
+                  <joint name="right_ankle_lateral_joint" axis="1 0 0" range="-0.8 1.12"/>
                   <!-- F12 sole: 0.101 x 0.061 x 0.009, centred under the ankle [VL]. -->
                   <geom name="right_foot" type="box" size="0.0505 0.0305 0.0045"
                         pos="0 0 -0.0277" mass="0.05" rgba="0.15 0.15 0.18 1"/>
@@ -145,7 +149,7 @@
         <geom class="noncolliding" type="sphere" size="0.012" pos="-0.02 0 -0.041"
               mass="0.01475"/>
         <body name="left_hip" pos="0 0 -0.05">
-          <joint name="left_hip_lateral_joint" axis="-1 0 0" range="-0.8 0.8"/>
+          <joint name="left_hip_lateral_joint" axis="-1 0 0" range="-1.34 0.8"/>
           <geom class="noncolliding" type="sphere" size="0.02" pos="-0.02 0 -0.0135"
                 mass="0.12329"/>
           <body name="left_thigh" pos="0 0 0">
@@ -157,11 +161,11 @@
               <geom name="left_shin" type="capsule" fromto="0 0 -0.012 0.0145 0 -0.056"
                     size="0.021" mass="0.07906"/>
               <body name="left_ankle" pos="0.0145 0 -0.071">
-                <joint name="left_ankle_swing_joint" axis="0 -1 0" range="-1.6 1.6"/>
+                <joint name="left_ankle_swing_joint" axis="0 -1 0" range="-1.6 1.73"/>
                 <geom class="noncolliding" type="sphere" size="0.02" pos="-0.017 0 0.013"
                       mass="0.12329"/>
                 <body name="left_foot" pos="0 0 0">
-                  <joint name="left_ankle_lateral_joint" axis="-1 0 0" range="-0.8 0.8"/>
+                  <joint name="left_ankle_lateral_joint" axis="-1 0 0" range="-0.8 1.12"/>
                   <geom name="left_foot" type="box" size="0.0505 0.0305 0.0045"
                         pos="0 0 -0.0277" mass="0.05" rgba="0.15 0.15 0.18 1"/>
                   <site name="left_sole" pos="0 0 -0.0322"/>
