@@ -101,6 +101,27 @@ def run_mjx(actions, fault, noise, friction, seed):
     return steps, frames, env.mj_model
 
 
+_GL_LIBRARIES = {"osmesa": "OSMesa", "egl": "EGL", "glfw": "glfw"}
+
+
+def offscreen_gl_missing() -> str | None:
+    """Why MuJoCo's renderer cannot start here (None if its GL library exists).
+
+    Probed before the renderer is made: a renderer that fails half-way leaves an
+    object whose cleanup prints a traceback."""
+    import ctypes.util
+
+    backend = os.environ.get(
+        "MUJOCO_GL", "osmesa" if not os.environ.get("DISPLAY") else "glfw"
+    )
+    lib = _GL_LIBRARIES.get(backend.lower())
+    if lib is None:
+        return f"MUJOCO_GL={backend} is not one of {', '.join(_GL_LIBRARIES)}"
+    if ctypes.util.find_library(lib) is None:
+        return f"no lib{lib} for MUJOCO_GL={backend}"
+    return None
+
+
 def render_filmstrip(model, frames, path, width=240, height=200):
     """One PNG: the start and the end state of every step, left to right."""
     import matplotlib
@@ -113,6 +134,11 @@ def render_filmstrip(model, frames, path, width=240, height=200):
     from mjx_standup.cli import UserError
 
     data = mujoco.MjData(model)
+    missing = offscreen_gl_missing()
+    if missing:
+        raise UserError(
+            f"cannot render ({missing}); install libosmesa6 or set MUJOCO_GL=egl"
+        )
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as e:  # no GL platform

@@ -7,6 +7,9 @@
 #   bash sweeps/gpu_paper.sh bench   # reliability, bench_sim in both floats, scaling
 #   bash sweeps/gpu_paper.sh short   # all of it cut to one call: pipe, a short
 #                                    # learn, a 3-iteration one-seed sweep
+#   bash sweeps/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
+#                                    # floats, MuJoCo C on the cores) and the
+#                                    # sequence search on the host's cores
 #
 # The paper pipe alone took about 245 s on an H100 (BENCHMARKS.md), so `learn` and
 # `sweep` are two calls: make the second within the machine's 30 s idle time, or
@@ -66,13 +69,21 @@ learn)
   ;;
 bench)
   stage reliability 90 python3 -m sweeps.standup_reliability --robots 1024 \
-    --processes 16 --out runs/gpu/reliability.json
+    --threads 16 --out runs/gpu/reliability.json
   for p in float64 float32; do
     stage bench_sim_$p 150 python3 -m sweeps.bench_sim --batch 1024,8192 \
       --threads 16 --dtype $p --out runs/gpu/bench_sim_$p.json
   done
   stage scaling 150 python3 -m sweeps.bench_scaling --devices 1,2,4,8 \
     --batch 4096 --out runs/gpu/scaling.json
+  ;;
+standup)
+  stage reliability64 240 python3 -m sweeps.standup_reliability --robots 1024 \
+    --threads 16 --out runs/gpu/reliability_float64.json
+  stage reliability32 150 python3 -m sweeps.standup_reliability --robots 1024 \
+    --backends mjx --dtype float32 --out runs/gpu/reliability_float32.json
+  stage search 150 python3 -m sweeps.search_standup --robots 32 --verify 256 \
+    --finishes 60 --processes 16 --out runs/gpu/search.json
   ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
@@ -95,10 +106,10 @@ short)
   stage sweep $((LIMIT * 33 / 100)) $MJX sweep --preset paper --run runs/gpu/learn \
     --seeds 1 --iterations 3 --out runs/gpu/sweep
   stage reliability $((LIMIT * 13 / 100)) python3 -m sweeps.standup_reliability \
-    --robots 1024 --processes 16 --out runs/gpu/reliability.json
+    --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench or short)"
+  log "unknown stage list: $1 (learn, sweep, bench, short or standup)"
   exit 2
   ;;
 esac

@@ -1,13 +1,19 @@
-"""How often the scripted stand-up reaches the goal under small perturbations.
+"""How often the scripted stand-up reaches the goal on perturbed robots, per backend.
 
 Each robot starts from the supine pose with uniform initial joint noise of ±NOISE°
-and a sliding friction scaled by a factor drawn from [1 − F, 1 + F] (the sim issue:
-±2°, ±20 %), then plays `sim/scripted.py`. Reported per backend: the goal rate, the
-outcome counts and at which step the failures happened. MuJoCo C runs one robot per
-process; MJX runs all robots in one jitted batch.
+and its sliding friction scaled by a factor drawn from [1 − F, 1 + F], then plays
+`sim/scripted.py` with the action execution of `sim/motion.py`. The initial states
+come from the MJX reset (one PRNG key per robot) and the MuJoCo C twin starts from
+the very same qpos, so the two backends can be compared robot by robot. Reported
+per perturbation level and backend: the goal rate, the outcome counts, at which
+step the failures happened, the wall time; and how many robots had the same
+outcome in both backends.
 
-    python -m sweeps.standup_reliability --robots 64 [--backends mujoco,mjx]
-        [--noise 2] [--friction 0.2] [--seed 0] [--out reliability.json]
+MuJoCo C plays all robots of a level in one `CpuBatch` (MuJoCo's own threads);
+MJX plays them in one jitted batch.
+
+    python -m sweeps.standup_reliability --robots 256 --levels 2:0.2,5:0.4 \
+        [--backends mujoco,mjx] [--dtype float64] [--periods 0] [--out rel.json]
 """
 
 from __future__ import annotations
@@ -16,67 +22,63 @@ import argparse
 import dataclasses
 import json
 import math
-import multiprocessing as mp
+import os
+import platform
 import time
 from collections import Counter
 
 import numpy as np
 
 from mjx_standup.sim import task
+from mjx_standup.sim.motion import MotionConfig
 from mjx_standup.sim.scripted import SCRIPTED
 
 
-def _one_c(job):
-    from mjx_standup.sim.cpu import CpuStandup
-
-    seed, noise, friction = job
-    env = CpuStandup(joint_noise=noise, friction=friction, seed=seed)
-    for t, a in enumerate(SCRIPTED):
-        out = env.step(a)
-        if out != task.RUNNING:
-            return out, t + 1
-    return out, len(SCRIPTED)
-
-
-def _cpu_only():
-    # The MuJoCo C workers import JAX (fault parameters are JAX arrays): on a GPU
-    # machine each would otherwise preallocate most of the GPU's memory (16 of
-    # them ran out on an H100). They need no accelerator.
-    import jax
-
-    jax.config.update("jax_platforms", "cpu")  # before any backend starts
-
-
-def run_c(seeds, noise, frictions, processes):
-    ctx = mp.get_context("spawn")  # JAX is multithreaded: never fork it
-    with ctx.Pool(processes, initializer=_cpu_only) as pool:
-        res = pool.map(
-            _one_c, [(int(s), noise, float(f)) for s, f in zip(seeds, frictions)]
-        )
-    return [r[0] for r in res], [r[1] for r in res]
-
-
-def run_mjx(seed, noise, frictions):
+def setup(env, seed, robots, noise_deg, friction):
+    """Keys, per-robot params and the initial qpos [robots, nq] of one level."""
     import jax
     import jax.numpy as jnp
 
-    from mjx_standup.sim.env import EnvParams, StandupEnv, batch_rollout
+    from mjx_standup.sim.env import EnvParams
 
-    env = StandupEnv()
-    n = len(frictions)
-    one = EnvParams.default(joint_noise=noise)
-    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), one)
+    rng = np.random.default_rng(seed)
+    frictions = rng.uniform(1 - friction, 1 + friction, robots)
+    one = EnvParams.default(joint_noise=math.radians(noise_deg))
+    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * robots), one)
     params = dataclasses.replace(
         params, friction_scale=jnp.asarray(frictions, jnp.float32)
     )
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    actions = jnp.tile(jnp.asarray(SCRIPTED, jnp.int32), (n, 1))
+    keys = jax.random.split(jax.random.PRNGKey(seed), robots)
+    qpos = np.asarray(jax.jit(jax.vmap(env.reset))(keys, params).data.qpos)
+    return keys, params, frictions, qpos
+
+
+def run_c(cfg, qpos, frictions, sequence, threads):
+    from mjx_standup.sim.cpu_batch import CpuBatch
+
+    sim = CpuBatch(len(qpos), friction=frictions, motion_cfg=cfg, threads=threads)
+    sim.reset(qpos)
+    steps = np.full(len(qpos), len(sequence))
+    for t, a in enumerate(sequence):
+        before = sim.outcome == task.RUNNING
+        out = sim.step(np.full(len(qpos), a))
+        steps[before & (out != task.RUNNING)] = t + 1
+    return [int(o) for o in sim.outcome], [int(x) for x in steps]
+
+
+def run_mjx(env, keys, params, sequence):
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.sim.env import batch_rollout
+
+    n = keys.shape[0]
+    actions = jnp.tile(jnp.asarray(sequence, jnp.int32), (n, 1))
     _, (_, outcome, _, _) = jax.jit(
         lambda k, a, p: batch_rollout(env, k, a, p, batched_params=True)
     )(keys, actions, params)
-    outcome = np.asarray(outcome)
     final, steps = [], []
-    for row in outcome:
+    for row in np.asarray(outcome):
         done = np.flatnonzero(row != task.RUNNING)
         t = int(done[0]) if done.size else len(row) - 1
         final.append(int(row[t]))
@@ -86,52 +88,103 @@ def run_mjx(seed, noise, frictions):
 
 def summary(outcomes, steps):
     names = [task.OUTCOMES[o] if o != task.RUNNING else "incomplete" for o in outcomes]
-    fails = Counter(s for n, s in zip(names, steps) if n != "goal")
+    table: dict[str, Counter] = {}
+    for n, s in zip(names, steps):
+        if n != "goal":
+            table.setdefault(str(s), Counter())[n] += 1
     return dict(
         goal_rate=sum(n == "goal" for n in names) / len(names),
         outcomes=dict(Counter(names)),
-        failure_step=dict(sorted(fails.items())),
+        failure_step={
+            k: dict(v) for k, v in sorted(table.items(), key=lambda x: int(x[0]))
+        },
     )
+
+
+def parse_levels(text):
+    try:
+        levels = [tuple(float(x) for x in part.split(":")) for part in text.split(",")]
+    except ValueError:
+        levels = []
+    if not levels or any(len(v) != 2 or v[0] < 0 or not 0 <= v[1] < 1 for v in levels):
+        raise SystemExit(
+            f"standup_reliability: --levels wants NOISE_DEG:FRICTION pairs such as "
+            f"2:0.2,5:0.4 (friction in [0, 1)), got {text!r}"
+        )
+    return levels
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, default=64)
+    ap.add_argument("--levels", default="2:0.2,5:0.4", help="noise°:friction,...")
     ap.add_argument("--backends", default="mujoco,mjx")
-    ap.add_argument("--noise", type=float, default=2.0, help="degrees, half-width")
-    ap.add_argument("--friction", type=float, default=0.2, help="relative half-width")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--processes", type=int, default=mp.cpu_count())
-    ap.add_argument("--out")
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    ap.add_argument("--periods", type=int, default=MotionConfig.periods)
+    ap.add_argument("--speed", type=float, default=MotionConfig.speed)
+    ap.add_argument("--sequence", help="action ids, comma-separated (default: ours)")
+    ap.add_argument("--out")
     args = ap.parse_args(argv)
-    from mjx_standup import set_dtype
-
-    set_dtype(args.dtype)
-    rng = np.random.default_rng(args.seed)
-    frictions = rng.uniform(1 - args.friction, 1 + args.friction, args.robots)
-    seeds = rng.integers(0, 2**31 - 1, args.robots)
-    noise = math.radians(args.noise)
-    report = dict(
-        date=time.strftime("%Y-%m-%d"), sequence=list(SCRIPTED), config=vars(args)
-    )
+    levels = parse_levels(args.levels)
     backends = [b for b in args.backends.split(",") if b]
     for b in backends:
         if b not in ("mujoco", "mjx"):
             raise SystemExit(
                 f"standup_reliability: unknown backend {b!r} (mujoco, mjx)"
             )
-    for b in backends:
-        t0 = time.perf_counter()
-        if b == "mujoco":
-            res = run_c(seeds, noise, frictions, args.processes)
-        else:
-            res = run_mjx(args.seed, noise, frictions)
-        report[b] = dict(summary(*res), seconds=time.perf_counter() - t0)
-        print(b, json.dumps(report[b]), flush=True)
+    if args.robots < 1:
+        raise SystemExit("standup_reliability: --robots must be at least 1")
+    try:
+        cfg = MotionConfig(periods=args.periods, speed=args.speed)
+    except ValueError as e:
+        raise SystemExit(f"standup_reliability: {e}") from None
+    sequence = (
+        tuple(int(x) for x in args.sequence.split(",")) if args.sequence else SCRIPTED
+    )
+    from mjx_standup import set_dtype
+
+    set_dtype(args.dtype)
+    import jax
+
+    from mjx_standup.sim.env import StandupEnv
+
+    env = StandupEnv(motion_cfg=cfg)
+    report = dict(
+        date=time.strftime("%Y-%m-%d"),
+        machine=f"{platform.node()} {os.cpu_count()} cores, {jax.devices()[0]}",
+        sequence=list(sequence),
+        motion=cfg.to_dict(),
+        config=vars(args),
+        levels=[],
+    )
+    for noise, friction in levels:
+        keys, params, frictions, qpos = setup(
+            env, args.seed, args.robots, noise, friction
+        )
+        row = dict(noise_deg=noise, friction=friction, robots=args.robots)
+        finals = {}
+        for b in backends:
+            t0 = time.perf_counter()
+            if b == "mujoco":
+                res = run_c(cfg, qpos, frictions, sequence, args.threads)
+            else:
+                res = run_mjx(env, keys, params, sequence)
+            finals[b] = res[0]
+            row[b] = dict(summary(*res), seconds=round(time.perf_counter() - t0, 1))
+            print(f"±{noise:g}° ±{friction:.0%} {b}", json.dumps(row[b]), flush=True)
+        if len(finals) == 2:
+            a, b = finals.values()
+            row["same_outcome"] = sum(x == y for x, y in zip(a, b)) / len(a)
+            print(f"±{noise:g}° ±{friction:.0%} same outcome in both backends: "
+                  f"{row['same_outcome']:.1%}", flush=True)  # fmt: skip
+        report["levels"].append(row)
     if args.out:
-        with open(args.out, "w") as f:
+        tmp = f"{args.out}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
             json.dump(report, f, indent=1)
+        os.replace(tmp, args.out)
 
 
 if __name__ == "__main__":

@@ -76,6 +76,11 @@ def test_scripted_json_on_mujoco_reaches_the_goal():
 
 
 def test_scripted_render_writes_a_filmstrip(tmp_path):
+    from mjx_standup.sim_cli import offscreen_gl_missing
+
+    missing = offscreen_gl_missing()
+    if missing and os.environ.get("CI") != "true":  # CI installs libosmesa6
+        pytest.skip(f"no offscreen GL here ({missing})")
     png = tmp_path / "strip.png"
     proc = cli(
         "scripted", "--backend", "mujoco", "--actions", "475,475", "--render", str(png)

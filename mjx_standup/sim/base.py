@@ -102,3 +102,44 @@ def robot_spec(model: mujoco.MjModel) -> RobotSpec:
         mass=float(model.body_subtreemass[torso]),
         standing_height=float(data.qpos[2] - sole),
     )
+
+
+RAW_RAD = 0.005119  # one AX-12A position unit (300° over 0..1023)
+RAW_IDS = (  # ROBOTIS servo ids 1..18, in id order
+    "right_shoulder_swing",
+    "left_shoulder_swing",
+    "right_shoulder_lateral",
+    "left_shoulder_lateral",
+    "right_elbow",
+    "left_elbow",
+    "right_hip_twist",
+    "left_hip_twist",
+    "right_hip_lateral",
+    "left_hip_lateral",
+    "right_hip_swing",
+    "left_hip_swing",
+    "right_knee",
+    "left_knee",
+    "right_ankle_swing",
+    "left_ankle_swing",
+    "right_ankle_lateral",
+    "left_ankle_lateral",
+)
+# Raw reading of each servo in the zero pose: 512, except the Premium kit's hip
+# twist servos, whose legs point straight ahead at 358 (id 7) and 666 (id 8).
+RAW_NEUTRAL = {"right_hip_twist": 358, "left_hip_twist": 666}
+
+
+def raw_to_angles(raw) -> np.ndarray:
+    """Joint angles [18] (paper order, our signs) of 18 raw servo positions given
+    in servo-id order 1..18, as ROBOTIS motion files store them."""
+    raw = np.asarray(raw, float)
+    if raw.shape != (18,):
+        raise ValueError(f"expected 18 raw servo positions, got shape {raw.shape}")
+    q = np.zeros(18)
+    for r, name in zip(raw, RAW_IDS):
+        joint = f"{name}_joint"
+        q[C.JOINTS.index(joint)] = (
+            C.SERVO_SIGN[joint] * (r - RAW_NEUTRAL.get(name, 512)) * RAW_RAD
+        )
+    return q

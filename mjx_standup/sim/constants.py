@@ -1,12 +1,11 @@
 """Names and fixed numbers of the Bioloid model and the 730-action interface.
 
-No logic lives here (STYLE.md rule 6): joint, body and geom names, the six coupled
+No logic lives here: joint, body and geom names, the six coupled
 joint groups in action order, the action-id encoding constants, control timing.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 MODEL_XML = Path(__file__).parent / "assets" / "bioloid.xml"
@@ -25,7 +24,7 @@ JOINTS_PER_SIDE = (
 )
 # The paper's 18 joint angles, in this order (right side first, then left).
 JOINTS = tuple(f"{side}_{j}_joint" for side in SIDES for j in JOINTS_PER_SIDE)
-# The 6 commanded groups, in action order (REFERENCE.md "Actions").
+# The 6 commanded groups, in action order (the paper's; docs/ROBOT.md).
 GROUPS = (
     "shoulder_swing",
     "shoulder_lateral",
@@ -37,7 +36,6 @@ GROUPS = (
 # Joints that are never commanded: they hold 0.
 HELD = ("hip_twist", "hip_lateral", "ankle_lateral")
 
-STEP_RAD = math.radians(30.0)  # one action unit
 N_INCREMENT_ACTIONS = 729
 NULL_ACTION = 364  # all zeros: the paper's "skip"
 RESET_ACTION = 729  # ends the episode
@@ -48,7 +46,7 @@ MAX_PERIODS = 20
 STATIONARY_TOL = 0.01  # max |Δ observation| between control periods
 
 # Servo sign of each joint relative to our mirrored convention, for a real robot's
-# raw units: raw = neutral + SERVO_SIGN * q / 0.005119 (BIOLOID.md section 1-2).
+# raw units: raw = neutral + SERVO_SIGN * q / 0.005119 (docs/ROBOT.md).
 SERVO_SIGN = {
     "right_shoulder_swing_joint": 1,
     "left_shoulder_swing_joint": -1,

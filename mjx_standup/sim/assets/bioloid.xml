@@ -1,10 +1,11 @@
 <!--
   ROBOTIS Bioloid Premium "Type A", 18 x AX-12A, for MuJoCo / MJX.
-  Written for mjx-standup from shared/BIOLOID.md (tags in brackets refer to its source key).
+  Written for mjx-standup; every number's source and tolerance is in docs/ROBOT.md (tags
+  in brackets name its sources).
 
   Frames: x forward, y left, z up; the torso origin is the midpoint of the two shoulder-swing
   axes; the zero pose is the T-pose (legs straight, arms straight out sideways) [DX][VL].
-  Joint positions are the [VL]/[RK] baseline of BIOLOID.md section 2 (hip spacing 0.0385).
+  Joint positions are the [VL]/[RK] baseline (hip spacing 0.0385; [DX] has 0.033).
 
   Sign convention (ours, documented in sim/constants.py): left joint axes are the mirror
   images of the right ones, so the SAME angle on both sides gives a left/right-symmetric
@@ -18,13 +19,16 @@
 -->
 <mujoco model="bioloid">
   <compiler angle="radian" autolimits="true"/>
+  <!-- Joint ranges cover the manufacturer's motion file [RK] (docs/ROBOT.md, "Frames and
+       joints"): hip lateral to -1.34, ankle swing to 1.73, ankle lateral to 1.12, elbow
+       to -1.83 rad. -->
   <option timestep="0.002" integrator="implicitfast" cone="pyramidal" iterations="4"
           ls_iterations="8">
     <flag eulerdamp="disable"/>
   </option>
 
   <default>
-    <!-- AX-12A [EM], suggested MuJoCo values of BIOLOID.md section 5 (EST):
+    <!-- AX-12A [EM], values derived in docs/ROBOT.md "The AX-12A servo" (EST):
          damping 0.25 = stall torque / no-load speed, armature 0.003, friction loss 0.02. -->
     <joint type="hinge" damping="0.25" armature="0.003" frictionloss="0.02"/>
     <!-- kp = 1.5 N m / ((1 + 32) * 0.00512 rad) ~ 9 (compliance slope 32), force limited to

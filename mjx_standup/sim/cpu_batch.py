@@ -1,0 +1,203 @@
+"""Many robots on MuJoCo C at once: `mujoco.batch.Batch` over the host's threads.
+
+The semantics are those of the one-robot twin `sim/cpu.py` (and so of the MJX
+environment `sim/env.py`): goals and setpoints from `sim/motion.py`, the settling
+rule, terminal rules from `sim/task.py`, faults as data. Each robot has its own
+friction (an expanded model field), its own faults and its own random stream, drawn
+in the same order as `CpuStandup` draws them, so robot i of a batch and a
+`CpuStandup` with the same seed and settings play the same episode. Robots that
+have settled or ended cost nothing: every control period steps only the robots
+still moving, in MuJoCo's own threads (`mujoco.batch`), with the period's setpoints
+computed for all of them at once in NumPy.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from mjx_standup.sim import constants as C
+from mjx_standup.sim import motion, task
+from mjx_standup.sim.actions import decode
+from mjx_standup.sim.base import load_model, robot_spec
+
+
+def _per_robot(x, n, shape=(), dtype=float) -> np.ndarray:
+    """[n, *shape]: one value for all robots, or one per robot."""
+    a = np.asarray(x, dtype)
+    if a.shape not in (tuple(shape), (n, *shape)):
+        raise ValueError(
+            f"expected shape {tuple(shape)} or {(n, *shape)}, got {a.shape}"
+        )
+    return np.broadcast_to(a, (n, *shape)).copy()
+
+
+class CpuBatch:
+    """B robots; `reset()` then `step(actions)` with one action id per robot."""
+
+    def __init__(
+        self,
+        n: int,
+        model_path=None,
+        fault=None,
+        joint_noise=0.0,
+        friction=1.0,
+        seeds=None,
+        motion_cfg: motion.MotionConfig | None = None,
+        threads: int | None = None,
+    ):
+        from mjx_standup.sim.faults import FaultParams
+
+        if n < 1:
+            raise ValueError(f"a batch needs at least one robot, got {n}")
+        self.n = n
+        self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
+        self.model = load_model(model_path)
+        self.spec = robot_spec(self.model)
+        threads = os.cpu_count() if threads is None else threads
+        self.sim = mujoco.batch.Batch(
+            self.model, nsim=n, nthread=min(threads, n), persistent=True
+        )
+        friction = _per_robot(friction, n)
+        if (friction != 1.0).any():
+            self.sim.expand("geom_friction")[:, :, 0] *= friction[:, None]
+        fault = FaultParams.none() if fault is None else fault
+        self.enabled = _per_robot(fault.enabled, n, (18,))
+        self.encoder_ok = _per_robot(fault.encoder_ok, n, (18,))
+        self.gain = _per_robot(fault.gain, n, (18,))
+        self.noise = _per_robot(fault.noise, n, (18,))
+        self.collides = _per_robot(fault.action_collides, n, (C.N_ACTIONS,), bool)
+        self.joint_noise = _per_robot(joint_noise, n)
+        seeds = range(n) if seeds is None else seeds
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds]
+        if len(self.rngs) != n:
+            raise ValueError(f"{len(self.rngs)} seeds for {n} robots")
+        self.substeps = int(round(C.CONTROL_PERIOD_S / self.model.opt.timestep))
+        self.commanded = np.zeros(18)
+        self.commanded[self.spec.group_joint.ravel()] = 1.0
+        self.qpos = self.sim.bind("qpos")
+        self.qvel = self.sim.bind("qvel")
+        self.ctrl = self.sim.bind("ctrl")
+        self._data = mujoco.MjData(self.model)
+        self.reset()
+
+    # ------------------------------------------------------------- state
+    def reset(self, qpos=None) -> np.ndarray:
+        """Supine start with each robot's initial joint noise (or the given
+        qpos [B, nq]); returns the observations [B, 25]."""
+        s = self.spec
+        self.sim.reset()
+        self.qpos[:] = self.model.qpos0
+        for i, rng in enumerate(self.rngs):
+            noise = rng.uniform(-1.0, 1.0, 18) * self.joint_noise[i]
+            self.qpos[i, s.qpos_adr] += noise
+        if qpos is not None:
+            self.qpos[:] = qpos
+        self.ctrl[:] = 0.0
+        self.sim.forward()
+        self.peak = self.qpos[:, 2].copy()
+        self.outcome = np.full(self.n, task.RUNNING, np.int32)
+        self.steps = np.zeros(self.n, np.int32)
+        self.periods = np.zeros(self.n, np.int32)
+        self.goal = np.zeros((self.n, 18))
+        self.setpoint = np.zeros((self.n, 18))
+        self.speed = np.zeros((self.n, 18))
+        return self.obs()
+
+    def raw(self, ids=slice(None)) -> np.ndarray:
+        """[B, 25]: COM, torso quaternion, joint angles (no faults applied)."""
+        s = self.spec
+        com = self.sim.bind("subtree_com")[ids, s.torso_body]
+        return np.concatenate(
+            [com, self.qpos[ids, 3:7], self.qpos[ids][:, s.qpos_adr]], axis=1
+        )
+
+    def obs(self) -> np.ndarray:
+        s = self.spec
+        com = self.sim.bind("subtree_com")[:, s.torso_body]
+        quat = self.qpos[:, 3:7]
+        quat = np.where(quat[:, :1] < 0, -quat, quat)
+        joints = self.qpos[:, s.qpos_adr] * self.encoder_ok
+        return np.concatenate([com, quat, joints], axis=1)
+
+    def flags(self, i: int):
+        """(goal, fallen, collided, unstable) of robot i, as `CpuStandup.flags`."""
+        d, s = self.sim.get_data(i, self._data), self.spec
+        n = d.ncon
+        return task.flags(
+            np,
+            s,
+            d.xmat[s.torso_body].reshape(3, 3),
+            d.qpos[2],
+            self.peak[i],
+            d.qpos[s.qpos_adr],
+            d.qpos,
+            d.qvel,
+            np.array([d.contact[k].dist for k in range(n)]),
+            np.array([d.contact[k].geom1 for k in range(n)], int),
+            np.array([d.contact[k].geom2 for k in range(n)], int),
+        )
+
+    # -------------------------------------------------------------- step
+    def _command(self, ids, actions):
+        s = self.spec
+        q = self.qpos[ids][:, s.qpos_adr]
+        vec = decode(np.asarray(actions)).astype(float)  # [k, 6]
+        dq = np.zeros((len(ids), 18))
+        dq[:, s.group_joint[:, 0]] = vec
+        dq[:, s.group_joint[:, 1]] = vec
+        goal = motion.command(
+            np, self.motion, self.goal[ids], q, dq, self.gain[ids], s.lo, s.hi,
+            self.commanded,
+        )  # fmt: skip
+        offset = np.stack([self.rngs[i].uniform(-1.0, 1.0, 18) for i in ids])
+        offset *= self.noise[ids]
+        return goal, np.clip(goal + offset * self.commanded, s.lo, s.hi)
+
+    def step(self, actions) -> np.ndarray:
+        """One action per robot (ids 0..729); returns the outcome codes [B].
+        Robots whose episode has ended are left as they are."""
+        actions = np.asarray(actions, np.int64).reshape(self.n)
+        if ((actions < 0) | (actions >= C.N_ACTIONS)).any():
+            raise ValueError("action ids are 0..729")
+        running = self.outcome == task.RUNNING
+        self.outcome[running & (actions == C.RESET_ACTION)] = task.RESET
+        ids = np.flatnonzero(running & (actions != C.RESET_ACTION))
+        if ids.size == 0:
+            return self.outcome.copy()
+        cfg, dt, s = self.motion, self.model.opt.timestep, self.spec
+        goal, target = self._command(ids, actions[ids])
+        self.goal[ids] = goal
+        act = ids
+        k = np.zeros(self.n, np.int32)
+        prev = self.raw(act)
+        tgt = target
+        for _ in range(cfg.max_periods):
+            p, v = self.setpoint[act], self.speed[act]
+            ctrl = np.zeros((len(act), self.substeps, self.model.nu))
+            for t in range(self.substeps):
+                p, v = motion.setpoint_step(np, p, v, tgt, cfg.speed, cfg.accel, dt)
+                ctrl[:, t, s.actuator] = p * self.enabled[act]
+            self.sim.rollout(self.substeps, control=ctrl, record=("qpos",), ids=act)
+            self.setpoint[act], self.speed[act] = p, v
+            k[act] += 1
+            if not cfg.settle:
+                continue
+            now = self.raw(act)
+            moving = np.max(np.abs(now - prev), axis=1) >= C.STATIONARY_TOL
+            arrived = np.all(p == tgt, axis=1) & ~np.any(v, axis=1)
+            keep = moving | ~arrived
+            act, prev, tgt = act[keep], now[keep], tgt[keep]
+            if act.size == 0:
+                break
+        self.periods[ids] = k[ids]
+        self.steps[ids] += 1
+        self.peak[ids] = np.maximum(self.peak[ids], self.qpos[ids, 2])
+        for i in ids:
+            goal_i, fallen, collided, unstable = self.flags(i)
+            collided = collided or bool(self.collides[i, actions[i]])
+            self.outcome[i] = task.outcome(np, goal_i, fallen, collided, unstable)
+        return self.outcome.copy()
