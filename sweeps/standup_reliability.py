@@ -67,18 +67,26 @@ def run_c(cfg, qpos, frictions, sequence, threads):
 
 
 def run_mjx(env, keys, params, sequence):
+    """All robots in one jitted batch (on a CPU in float64, chunks of the size the
+    learning loop uses: XLA:CPU hung on larger float64 batches)."""
     import jax
     import jax.numpy as jnp
 
+    from mjx_standup.learn.loop import chunk_size
     from mjx_standup.sim.env import batch_rollout
 
     n = keys.shape[0]
-    actions = jnp.tile(jnp.asarray(sequence, jnp.int32), (n, 1))
-    _, (_, outcome, _, _) = jax.jit(
-        lambda k, a, p: batch_rollout(env, k, a, p, batched_params=True)
-    )(keys, actions, params)
+    size = chunk_size(n)
+    fn = jax.jit(lambda k, a, p: batch_rollout(env, k, a, p, batched_params=True))
+    actions = jnp.tile(jnp.asarray(sequence, jnp.int32), (size, 1))
+    rows = []
+    for lo in range(0, n, size):
+        idx = jnp.minimum(jnp.arange(lo, lo + size), n - 1)  # pad the last chunk
+        p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
+        _, (_, outcome, _, _) = fn(keys[idx], actions, p)
+        rows.append(np.asarray(outcome)[: min(size, n - lo)])
     final, steps = [], []
-    for row in np.asarray(outcome):
+    for row in np.concatenate(rows):
         done = np.flatnonzero(row != task.RUNNING)
         t = int(done[0]) if done.size else len(row) - 1
         final.append(int(row[t]))

@@ -151,7 +151,7 @@ def test_statespace_writes_a_run_and_never_overwrites_it(tmp_path):
     [
         (["--actions", "475,x"], ["--actions", "475,x"]),
         (["--actions", "475,999"], ["0..728"]),
-        (["--prefixes", "0"], ["prefixes", "1..14"]),
+        (["--prefixes", "0"], ["prefixes", f"1..{len(SCRIPTED)}"]),
     ],
 )
 def test_statespace_bad_options_are_one_line(tmp_path, args, words):

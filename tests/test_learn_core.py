@@ -225,12 +225,28 @@ def test_map_states_rules():
     assert np.asarray(sid).tolist() == [0, 1, 6, 7, 4, 5]
 
 
-def test_discretize_rounds_to_the_grid():
+def test_discretize_rounds_to_the_grid_without_clipping():
     grid = mapper.Grid(jnp.zeros(2), jnp.ones(2), jnp.asarray([4.0, 10.0]))
     x = jnp.asarray([[0.30, 0.34], [1.7, -0.2]])
+    # Outside the bounds the lattice goes on (the reference does not clip).
     np.testing.assert_allclose(
-        np.asarray(grid.discretize(x)), [[0.25, 0.3], [1.0, 0.0]], atol=1e-6
+        np.asarray(grid.discretize(x)), [[0.25, 0.3], [1.75, -0.2]], atol=1e-6
     )
+
+
+def test_a_pose_outside_the_sampled_range_is_far():
+    """A joint at -2.0 rad with samples in [-1.6, 0]: far (clipping would put it on
+    the boundary, 0.15 from the nearest state, and call it known)."""
+    lo, hi = jnp.full(1, -1.6), jnp.zeros(1)
+    grid = mapper.Grid(lo, hi, jnp.full(1, 12.0))
+    vectors = np.linspace(-1.6, 0.0, 13, dtype=np.float32)[:, None]
+    table = mapper.StateTable.build(
+        np.concatenate([vectors, np.zeros((4, 1), np.float32)]),
+        range(13, 17),
+        np.zeros(1, np.float32),
+    )
+    sid = mapper.map_states(table, grid, jnp.asarray([[-2.0], [-0.8]], jnp.float32))
+    assert np.asarray(sid).tolist()[0] == int(table.far)
 
 
 def test_nearest_is_exact_between_grid_neighbours():

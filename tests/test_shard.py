@@ -45,12 +45,19 @@ def sharded(learned_run, tmp_path_factory):
 
 
 def test_sharded_pipe_equals_one_device(sharded, tiny_states):
+    """Same states; the float values agree to well under a grid cell, not to the
+    bit: MJX on XLA:CPU is not batch-size invariant in the last bits (one action of
+    the stand-up on a batch of 4 and on a batch of 1 differed by 3e-15), and an
+    action's ten control periods of contact amplify that (up to 6e-3 seen here)."""
     out, report = sharded
     assert report["devices"] == 4
     with np.load(tiny_states) as one, np.load(out / "states.npz") as four:
         assert sorted(one.files) == sorted(four.files)
-        for k in one.files:
+        for k in ("special", "special_names", "init", "cells"):
             np.testing.assert_array_equal(one[k], four[k], err_msg=k)
+        for k in ("vectors", "lo", "hi", "goal_vector"):
+            assert one[k].shape == four[k].shape, k
+            np.testing.assert_allclose(one[k], four[k], atol=0.02, err_msg=k)
 
 
 def test_sharded_learning_gives_the_same_q_and_counts(sharded, learned_run):

@@ -1,7 +1,7 @@
 """Discretizer and nearest-state mapper: raw 25-vector → state id, batched and jitted.
 
-Rules after REFERENCE.md "State-space generation": a raw observation is rounded to
-the nearest point of a uniform grid inside per-dimension bounds (50 cells per COM
+Rules of the paper's reference implementation: a raw observation is rounded to
+the nearest point of a uniform grid spanned by per-dimension bounds (50 cells per COM
 axis, 20 per quaternion component, 12 per joint angle), then mapped to the nearest
 stored state (exact Euclidean nearest neighbour: a blocked distance matmul on the
 device shortlists candidates, rescored exactly). Farther than `far_distance` (0.2)
@@ -42,10 +42,13 @@ class Grid:
     cells: jax.Array  # [D] float32, cells per dimension
 
     def discretize(self, x):
-        """Nearest grid point of x [..., D] (clipped into the bounds)."""
+        """Nearest point of the grid's lattice to x [..., D].
+
+        Not clipped into the bounds (the reference implementation's rule): a pose
+        outside the pipe's sampled range stays outside, and maps to far when it is
+        farther than `far_distance` from every stored state."""
         width = (self.hi - self.lo) / self.cells
-        k = jnp.clip(jnp.round((x - self.lo) / width), 0, self.cells)
-        return self.lo + k * width
+        return self.lo + jnp.round((x - self.lo) / width) * width
 
 
 @jax.tree_util.register_dataclass

@@ -8,19 +8,21 @@ ramps, each action until settled, at most 20 control periods: the paper's rule).
 Goals of (shoulder_swing, shoulder_lateral, elbow, hip_swing, knee, ankle_swing)
 after each step, in degrees:
 
-    1  420  (-30,  30, 0, -30,  30,   0)  arms press into the floor, knees start
-    2  445  (-30,  30, 0, -30,  60,   0)
-    3  692  (  0,  60, 0, -30,  90,  30)  knees and ankles fold: feet under the seat
-    4  688  (  0,  60, 0, -30, 120,  60)
-    5  607  (  0,  60, 0, -30, 120,  90)  squat on feet and hands
-    6  282  (-30,  60, 0, -30,  90,  90)  the arms push the torso up over the feet
-    7  360  (-60,  30, 0, -30,  90,  90)
-    8  360  (-90,   0, 0, -30,  90,  90)  crouching on the feet alone
-    9  145  (-90, -30, 0,   0,  90,  60)  the torso rises
-   10  388  (-90, -60, 0,  30,  90,  60)  standing, knees bent (like Walk Ready)
-   11   53  (-60, -60, 0,   0,  60,  30)  straighten: hip, knee, ankle together
-   12  260  (-30, -30, 0, -30,  30,  30)
-   13   32  (  0,   0, 0,   0,   0,   0)  T-pose: the goal
+    1  420  (-30,  30,  0, -30,  30,   0)  arms press into the floor, knees start
+    2  445  (-30,  30,  0, -30,  60,   0)
+    3  692  (  0,  60,  0, -30,  90,  30)  knees and ankles fold: feet under the seat
+    4  688  (  0,  60,  0, -30, 120,  60)
+    5  607  (  0,  60,  0, -30, 120,  90)  squat on feet and hands
+    6  282  (-30,  60,  0, -30,  90,  90)  the arms push the torso up over the feet
+    7  360  (-60,  30,  0, -30,  90,  90)
+    8  360  (-90,   0,  0, -30,  90,  90)  crouching on the feet alone
+    9  145  (-90, -30,  0,   0,  90,  60)  the torso rises
+   10  388  (-90, -60,  0,  30,  90,  60)  standing, knees bent (like Walk Ready)
+   11   53  (-60, -30, 30,  30,  60,  30)  straighten: knees and ankles together
+   12  260  (-30,   0, 30,   0,  30,  30)
+   13   32  (  0,   0,  0,   0,   0,   0)  T-pose: the goal
+
+Each action takes 10-11 control periods (about 0.5 s) to settle.
 
 How it was found (sweeps/search_standup.py holds the search, and reproduces it):
 steps 1-10 track, on the 30° lattice of goals, the manufacturer's stand-up from
