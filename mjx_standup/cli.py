@@ -343,6 +343,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulator floats (default float64, or $MJX_STANDUP_DTYPE)",
     )
     p.add_argument(
+        "--backend",
+        choices=["auto", "mjx", "mujoco"],
+        default=os.environ.get("MJX_STANDUP_BACKEND", "auto"),
+        help="simulator of every command: MJX, MuJoCo C, or auto (MuJoCo C when "
+        "JAX runs on a CPU, MJX on an accelerator; default, or $MJX_STANDUP_BACKEND)",
+    )
+    p.add_argument(
         "--devices",
         type=int,
         metavar="N",
@@ -485,6 +492,8 @@ def main(argv=None) -> int:
     try:
         set_dtype(args.dtype)
         _devices(args)
+        # Read by mjx_standup.sim.cpu_batch.make_env (no import needed here).
+        os.environ["MJX_STANDUP_BACKEND"] = args.backend
     except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ or EGL on a GPU machine with MUJOCO_GL=egl).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -168,6 +169,9 @@ def cmd_scripted(args) -> int:
     actions = _parse_actions(args.actions)
     fault = _fault(args.fault)
     t0 = time.perf_counter()
+    from mjx_standup.sim.cpu_batch import resolve
+
+    args.backend = resolve(args.backend)
     run = run_mjx if args.backend == "mjx" else run_mujoco
     if not args.noise >= 0 or not args.friction > 0:
         raise UserError(
@@ -209,7 +213,12 @@ def cmd_scripted(args) -> int:
 
 def add_commands(sub) -> None:
     s = sub.add_parser("scripted", help="play the scripted stand-up sequence")
-    s.add_argument("--backend", choices=["mjx", "mujoco"], default="mjx")
+    s.add_argument(
+        "--backend",
+        choices=["auto", "mjx", "mujoco"],
+        default=argparse.SUPPRESS,
+        help="as the global --backend (default: auto)",
+    )
     s.add_argument("--actions", help="comma-separated action ids (default: scripted)")
     s.add_argument("--fault", default="none", help="e.g. actuator:left_ankle_swing")
     s.add_argument(

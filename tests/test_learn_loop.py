@@ -168,3 +168,43 @@ def test_play_in_chunks_puts_every_robot_back_in_its_place(
             np.testing.assert_array_equal(
                 np.asarray(w)[:, cols], np.asarray(p)[:, : len(cols)]
             )
+
+
+def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_cfg):
+    """The same 4 perturbed robots (joint noise 2°, friction 0.8..1.2, one with a
+    dead knee), keys and Q on both backends: the same episodes, robot by robot."""
+    import dataclasses
+    import math
+
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.learn import qlearn
+    from mjx_standup.sim.cpu_batch import make_env
+    from mjx_standup.sim.env import EnvParams
+    from mjx_standup.sim.faults import parse_fault
+
+    table, grid, _ = pipe.load(tiny_states)
+    q = qlearn.init(int(table.n))[None]
+    keys = jax.random.split(jax.random.PRNGKey(11), 4)
+    faults = ["none", "actuator:left_knee", "none", "none"]
+    params = [EnvParams.default(parse_fault(f), math.radians(2)) for f in faults]
+    params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
+    params = dataclasses.replace(
+        params, friction_scale=jnp.asarray([0.8, 0.95, 1.05, 1.2], jnp.float32)
+    )
+    kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1)
+    group = jnp.zeros(4, jnp.int32)
+    rec = [
+        loop.play(env, keys, q, group, params, table, grid, **kw)
+        for env in (mjx_env, make_env("mujoco"))
+    ]
+    valid = np.asarray(rec[0][5])
+    np.testing.assert_array_equal(valid, np.asarray(rec[1][5]))
+    assert valid.sum() >= 4  # every robot played at least one step
+    for k in (0, 1, 2, 3, 4, 6):  # s, a, r, s', done, end code where valid
+        np.testing.assert_array_equal(
+            np.where(valid, np.asarray(rec[0][k]), 0),
+            np.where(valid, np.asarray(rec[1][k]), 0),
+            err_msg=str(k),
+        )

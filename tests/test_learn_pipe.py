@@ -93,3 +93,20 @@ def test_cli_knows_every_preset_and_imports_no_simulator():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_mujoco_c_pipe_has_the_states_of_the_mjx_pipe(tiny_states):
+    """The session's tiny pipe (MJX) built again on MuJoCo C: the same states, to
+    well under a grid cell (the backends differ in contact details)."""
+    from conftest import TINY_PIPE
+
+    from mjx_standup.sim.cpu_batch import make_env
+
+    c = pipe.generate(pipe.PipeConfig(**TINY_PIPE), make_env("mujoco"))
+    with np.load(tiny_states) as one:
+        assert int(c.table.n) == one["vectors"].shape[0]
+        assert c.init == int(one["init"]) == 0
+        np.testing.assert_allclose(
+            np.asarray(c.table.vectors)[: int(c.table.n)], one["vectors"], atol=0.02
+        )
+        np.testing.assert_allclose(np.asarray(c.grid.lo), one["lo"], atol=0.02)

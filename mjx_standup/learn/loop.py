@@ -123,6 +123,41 @@ def _reward(code, rw: Rewards):
     ).astype(jnp.float32)
 
 
+def _streams(keys, start_mode):
+    """Per robot: (reset key, action key, prefix length). start_mode 0: no prefix,
+    1: a random prefix (prefix_probabilities), 2: the whole scripted sequence."""
+    n = len(SCRIPTED)
+    probs = jnp.asarray(prefix_probabilities(n), jnp.float32)
+    sub = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+    k_reset, k_prefix, k_act = sub[:, 0], sub[:, 1], sub[:, 2]
+    start = jax.vmap(lambda k: jax.random.choice(k, n, p=probs))(k_prefix)
+    start = jnp.select([start_mode == 0, start_mode == 1], [0, start], n)
+    return k_reset, k_act, start
+
+
+def _choose(values, group, sid, k_act, t, epsilon, sample_mode, start):
+    """The actions [B] of step t: the scripted step while t < start, else ε-greedy
+    on the rows (sample_mode 0; the reset action excluded) or a draw from them
+    (sample_mode 1: rows are σ)."""
+    scripted = jnp.asarray(SCRIPTED, jnp.int32)
+    rows = values[group, sid]
+    allowed = jnp.ones(rows.shape, bool).at[:, C.RESET_ACTION].set(False)
+    k_t = jax.vmap(lambda k: jax.random.fold_in(k, t))(k_act)
+    greedy = jax.vmap(
+        lambda k, r, m: qlearn.epsilon_greedy(k, r[None], epsilon, m[None])[0]
+    )(k_t, rows, allowed)
+    logp = jnp.log(jnp.maximum(rows, 0.0))
+    sampled = jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
+    chosen = jnp.where(sample_mode == 1, sampled, greedy)
+    return jnp.where(t < start, scripted[jnp.minimum(t, len(SCRIPTED) - 1)], chosen)
+
+
+def _ending(a, sid2, table, rewards):
+    """(end code, reward) [B] of a step that took actions a to states sid2."""
+    code = jnp.where(a == C.RESET_ACTION, RESET, _terminal_code(sid2, table))
+    return code, _reward(code, rewards)
+
+
 @functools.lru_cache(maxsize=8)
 def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
@@ -141,43 +176,23 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     keys, group and params come sharded, values, table and grid replicated, and
     the records leave sharded along B.
     """
-    scripted = jnp.asarray(SCRIPTED, jnp.int32)
-    n = len(SCRIPTED)
-    probs = jnp.asarray(prefix_probabilities(n), jnp.float32)
     reset = jax.vmap(env.reset)
     step = jax.vmap(env.step)
 
     def run(keys, values, group, epsilon, sample_mode, start_mode, table, grid, params):
-        sub = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
-        k_reset, k_prefix, k_act = sub[:, 0], sub[:, 1], sub[:, 2]
+        k_reset, k_act, start = _streams(keys, start_mode)
         state = reset(k_reset, params)
-        start = jax.vmap(lambda k: jax.random.choice(k, n, p=probs))(k_prefix)
-        # start_mode 0: no prefix, 1: random prefix, 2: the whole scripted sequence.
-        start = jnp.select([start_mode == 0, start_mode == 1], [0, start], n)
         sid = map_states(table, grid, state.obs, state.outcome)
         local = keys.shape[0]  # this device's robots (all of them unsharded)
         alive = jnp.ones(local, bool)
-        allowed = jnp.ones((local, values.shape[2]), bool)
-        allowed = allowed.at[:, C.RESET_ACTION].set(False)
 
         def body(carry):
             state, sid, alive, t, rec = carry
-            rows = values[group, sid]
-            k_t = jax.vmap(lambda k: jax.random.fold_in(k, t))(k_act)
-            greedy = jax.vmap(
-                lambda k, r, m: qlearn.epsilon_greedy(k, r[None], epsilon, m[None])[0]
-            )(k_t, rows, allowed)
-            logp = jnp.log(jnp.maximum(rows, 0.0))
-            sampled = jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
-            chosen = jnp.where(sample_mode == 1, sampled, greedy)
-            follow = t < start
-            a = jnp.where(follow, scripted[jnp.minimum(t, n - 1)], chosen)
+            a = _choose(values, group, sid, k_act, t, epsilon, sample_mode, start)
             nxt = step(state, a, params)
             sid2 = map_states(table, grid, nxt.obs, nxt.outcome)
-            is_reset = a == C.RESET_ACTION
-            code = jnp.where(is_reset, RESET, _terminal_code(sid2, table))
+            code, r = _ending(a, sid2, table, rewards)
             done = code != CAP
-            r = _reward(code, rewards)
             row = (sid, a, r, sid2, done, alive, code)
             rec = tuple(buf.at[t].set(x) for buf, x in zip(rec, row))
             return nxt, sid2, alive & ~done, t + 1, rec
@@ -238,6 +253,11 @@ def play(
     robot's episode depends only on its own key and params, so neither chunking
     nor sharding changes a result.
     """
+    if getattr(env, "backend", "mjx") == "mujoco":
+        return _play_c(
+            env, keys, values, group, params, table, grid, max_steps, rewards,
+            epsilon, sample_mode, start_mode,
+        )  # fmt: skip
     batch = int(jnp.shape(group)[0])
     size = shard.padded(chunk_size(batch))
     fn = _episode_fn(env, max_steps, rewards, shard.mesh())
@@ -263,6 +283,74 @@ def play(
         # and updates its own (identical) Q and counts from them.
         rec = tuple(jnp.asarray(shard.to_host(x)) for x in rec)
     return rec
+
+
+@jax.jit
+def _c_start(keys, joint_noise, start_mode):
+    from mjx_standup.sim.env import initial_noise
+
+    k_reset, k_act, start = _streams(keys, start_mode)
+    noise, _ = jax.vmap(initial_noise)(k_reset, joint_noise)
+    return noise, k_act, start
+
+
+@functools.partial(jax.jit, static_argnames=("rewards",))
+def _c_step(values, group, sid, k_act, t, epsilon, sample_mode, start, rewards):
+    return _choose(values, group, sid, k_act, t, epsilon, sample_mode, start)
+
+
+@functools.partial(jax.jit, static_argnames=("rewards",))
+def _c_map(table, grid, obs, outcome, a, rewards):
+    sid2 = map_states(table, grid, obs, outcome)
+    code, r = _ending(a, sid2, table, rewards)
+    return sid2, code, r
+
+
+def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
+            epsilon, sample_mode, start_mode):  # fmt: skip
+    """`play` on the MuJoCo C backend (`sim.cpu_batch.CpuEnv`): the physics of all
+    robots in one `CpuBatch`, the same key streams, action choices, mapping and
+    rewards as the MJX program (shared functions, jitted on the host), stepping
+    only the robots whose episode goes on. Records of ended robots are padding
+    (valid = False), as in the MJX program."""
+    batch = int(np.shape(group)[0])
+    keys = jnp.asarray(keys)
+    params = jax.tree_util.tree_map(np.asarray, params)
+    noise, k_act, start = _c_start(keys, jnp.asarray(params.joint_noise), start_mode)
+    sim = env.batch(batch, fault=params.fault, friction=params.friction_scale)
+    sim.reset(env.initial_qpos(np.asarray(noise)))
+    values = jnp.asarray(values)
+    group = jnp.asarray(group, jnp.int32)
+    sid = map_states(table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome))
+    alive = np.ones(batch, bool)
+    dtypes = (np.int32, np.int32, np.float32, np.int32, bool, bool, np.int32)
+    rec = [np.zeros((max_steps, batch), dt) for dt in dtypes]
+    eps, mode = jnp.float32(epsilon), jnp.int32(sample_mode)
+    for t in range(max_steps):
+        if not alive.any():
+            break
+        a = _c_step(values, group, sid, k_act, jnp.int32(t), eps, mode, start, rewards)
+        a_host = np.asarray(a)
+        sim.step(a_host, active=alive)
+        sid2, code, r = _c_map(
+            table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome), a, rewards
+        )
+        code_h = np.asarray(code)
+        done = code_h != CAP
+        row = (
+            np.asarray(sid),
+            a_host,
+            np.asarray(r),
+            np.asarray(sid2),
+            done,
+            alive,
+            code_h,
+        )
+        for buf, x in zip(rec, row):
+            buf[t] = x
+        sid = sid2
+        alive = alive & ~done
+    return tuple(jnp.asarray(x) for x in rec)
 
 
 # XLA:CPU (jaxlib 0.10.2) wedges running the float64 episode program on more

@@ -118,7 +118,13 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     """Build the pipe state space for `cfg` (deterministic for cfg.seed)."""
     cfg.validate()
     t0 = time.perf_counter()
-    env = env or StandupEnv()
+    if env is None:
+        from mjx_standup.sim.cpu_batch import make_env
+
+        env = make_env()
+    if getattr(env, "backend", "mjx") == "mujoco":
+        init_obs, obs_out, keep_out = _samples_c(cfg, env, progress)
+        return _build(cfg, env, init_obs, obs_out, keep_out, t0)
     actions = jnp.asarray(cfg.action_ids(), jnp.int32)
     keys, params = _perturbations(cfg)
     reset, step = _batched(env)
@@ -156,15 +162,56 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
             # A robot already terminal after its prefix gives no new sample.
             live = shard.to_host(branch.outcome) == task.RUNNING
             oc = shard.to_host(out.outcome)
-            keep = valid & live & (oc != task.FALLEN) & (oc != task.COLLIDED)
-            keep &= oc != task.UNSTABLE
+            keep = valid & _keep(live, oc)
             obs_out.append(shard.to_host(out.obs)[keep])
             keep_out.append(int(valid.sum()))
             if progress is not None:
                 progress(t, c, n_chunks)
+    return _build(cfg, env, init_obs, obs_out, keep_out, t0)
+
+
+def _keep(live, oc):
+    """Branch samples that become states: alive after the prefix, and no fall,
+    collision or blow-up."""
+    return live & (oc != task.FALLEN) & (oc != task.COLLIDED) & (oc != task.UNSTABLE)
+
+
+def _samples_c(cfg: PipeConfig, env, progress):
+    """The branch samples on the MuJoCo C backend (`sim.cpu_batch.CpuEnv`): the
+    repetition robots play the prefix in one batch; for each prefix length, a
+    batch of repetitions × actions robots copies their states and takes one
+    action each. Same keys, perturbations and rules as the MJX path."""
+    from mjx_standup.sim.env import initial_noise
+
+    keys, params = _perturbations(cfg)
+    r, actions = cfg.repetitions, np.asarray(cfg.action_ids())
+    noise, _ = jax.jit(jax.vmap(initial_noise))(keys, params.joint_noise)
+    fric = np.asarray(params.friction_scale)
+    lead = env.batch(r, friction=fric)
+    lead.reset(env.initial_qpos(np.asarray(noise)))
+    calm = env.batch(1)
+    init_obs = calm.obs()[0]
+    rep_of = np.repeat(np.arange(r), actions.size)
+    act_of = np.tile(actions, r)
+    branch = env.batch(rep_of.size, friction=fric[rep_of])
+    obs_out, keep_out = [], []
+    for t in range(cfg.prefixes):
+        if t > 0:
+            lead.step(np.full(r, SCRIPTED[t - 1]))
+        branch.copy_from(lead, rep_of)
+        live = branch.outcome == task.RUNNING
+        oc = branch.step(act_of)
+        obs_out.append(branch.obs()[_keep(live, oc)])
+        keep_out.append(rep_of.size)
+        if progress is not None:
+            progress(t, 0, 1)
+    return init_obs, obs_out, keep_out
+
+
+def _build(cfg, env, init_obs, obs_out, keep_out, t0) -> Pipe:
     samples = np.concatenate([init_obs[None]] + obs_out).astype(np.float64)
     kept = samples.shape[0] - 1
-    goal_obs = _goal_observation(env)
+    goal_obs = _goal_observation(env.motion)
     lo, hi = samples.min(0) - cfg.margin, samples.max(0) + cfg.margin
     grid = Grid(
         jnp.asarray(lo, jnp.float32),
@@ -208,11 +255,11 @@ def _unperturbed(params: EnvParams) -> EnvParams:
     )
 
 
-def _goal_observation(env: StandupEnv) -> np.ndarray:
+def _goal_observation(motion_cfg) -> np.ndarray:
     """The end state of the unperturbed scripted stand-up (MuJoCo C twin)."""
     from mjx_standup.sim.cpu import CpuStandup
 
-    cpu = CpuStandup(model_path=None)
+    cpu = CpuStandup(model_path=None, motion_cfg=motion_cfg)
     for a in SCRIPTED:
         cpu.step(a)
     return cpu.obs()

@@ -131,7 +131,10 @@ def learn(
     elif os.path.exists(ckpt):
         raise RunError(f"{run} already holds a learning run (use --resume)")
     table, grid, init = pipe.load(states)
-    env = env or StandupEnv()
+    if env is None:
+        from mjx_standup.sim.cpu_batch import make_env
+
+        env = make_env()
     if resume:
         done, q, counts, qp = _load_checkpoint(run, cfg)
         _trim_metrics(metrics, done)

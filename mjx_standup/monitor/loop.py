@@ -425,7 +425,10 @@ def monitor(
         policies = [sigma0] * len(scenarios)
         reasons = [0] * len(scenarios)
         done = 0
-    env = env or StandupEnv()
+    if env is None:
+        from mjx_standup.sim.cpu_batch import make_env
+
+        env = make_env()
     group = np.repeat(np.arange(len(scenarios)), episodes)
     noise = math.radians(cfg.joint_noise_deg)
     faults = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[r[1] for r in resolved])

@@ -157,13 +157,34 @@ class CpuBatch:
         offset *= self.noise[ids]
         return goal, np.clip(goal + offset * self.commanded, s.lo, s.hi)
 
-    def step(self, actions) -> np.ndarray:
+    def copy_from(self, other: CpuBatch, src) -> None:
+        """Robot i takes robot src[i] of `other` (same model): physics state,
+        setpoints, goals, outcome and step count; its own friction, faults and
+        random stream stay."""
+        src = np.asarray(src, np.int64).reshape(self.n)
+        self.sim.state[:] = other.sim.state[src]
+        for name in (
+            "peak",
+            "outcome",
+            "steps",
+            "periods",
+            "goal",
+            "setpoint",
+            "speed",
+        ):
+            getattr(self, name)[:] = getattr(other, name)[src]
+        self.sim.forward()
+
+    def step(self, actions, active=None) -> np.ndarray:
         """One action per robot (ids 0..729); returns the outcome codes [B].
-        Robots whose episode has ended are left as they are."""
+        Robots whose episode has ended, and those not `active` [B] bool, are left
+        as they are."""
         actions = np.asarray(actions, np.int64).reshape(self.n)
         if ((actions < 0) | (actions >= C.N_ACTIONS)).any():
             raise ValueError("action ids are 0..729")
         running = self.outcome == task.RUNNING
+        if active is not None:
+            running &= np.asarray(active, bool).reshape(self.n)
         self.outcome[running & (actions == C.RESET_ACTION)] = task.RESET
         ids = np.flatnonzero(running & (actions != C.RESET_ACTION))
         if ids.size == 0:
@@ -201,3 +222,63 @@ class CpuBatch:
             collided = collided or bool(self.collides[i, actions[i]])
             self.outcome[i] = task.outcome(np, goal_i, fallen, collided, unstable)
         return self.outcome.copy()
+
+
+class CpuEnv:
+    """The MuJoCo C backend as an environment object: what `learn`, `monitor` and
+    the pipe take in place of the MJX `StandupEnv` (`make_env`)."""
+
+    backend = "mujoco"
+
+    def __init__(self, model_path=None, motion_cfg=None, threads=None):
+        self.model_path = model_path
+        self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
+        self.mj_model = load_model(model_path)
+        self.spec = robot_spec(self.mj_model)
+        self.threads = threads
+
+    def batch(self, n, fault=None, friction=1.0, seeds=None) -> CpuBatch:
+        return CpuBatch(
+            n,
+            self.model_path,
+            fault=fault,
+            friction=friction,
+            seeds=seeds,
+            motion_cfg=self.motion,
+            threads=self.threads,
+        )
+
+    def initial_qpos(self, noise) -> np.ndarray:
+        """[B, nq]: the supine start plus joint offsets noise [B, 18] (the MJX
+        reset's draw, so that both backends start every robot alike)."""
+        noise = np.asarray(noise, float)
+        qpos = np.tile(self.mj_model.qpos0, (noise.shape[0], 1))
+        qpos[:, self.spec.qpos_adr] += noise
+        return qpos
+
+
+BACKENDS = ("auto", "mjx", "mujoco")
+
+
+def resolve(backend: str | None = None) -> str:
+    """'mjx' or 'mujoco' for a backend name (None: $MJX_STANDUP_BACKEND, which the
+    command line's --backend sets, else auto); `auto`: MuJoCo C when JAX runs on
+    a CPU (MJX is about 30x slower there), MJX on an accelerator."""
+    if backend is None:
+        backend = os.environ.get("MJX_STANDUP_BACKEND", "auto")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (choose {', '.join(BACKENDS)})")
+    if backend == "auto":
+        import jax
+
+        backend = "mujoco" if jax.default_backend() == "cpu" else "mjx"
+    return backend
+
+
+def make_env(backend: str | None = None, model_path=None, motion_cfg=None):
+    """`StandupEnv` (MJX) or `CpuEnv` (MuJoCo C) for a backend name (`resolve`)."""
+    if resolve(backend) == "mujoco":
+        return CpuEnv(model_path, motion_cfg)
+    from mjx_standup.sim.env import StandupEnv
+
+    return StandupEnv(model_path, motion_cfg)

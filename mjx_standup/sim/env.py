@@ -81,8 +81,17 @@ class EnvState:
         return dataclasses.replace(self, **kw)
 
 
+def initial_noise(key, joint_noise):
+    """(joint offsets [18], the state's key) of a reset: the draw both backends use."""
+    k_noise, k_state = jax.random.split(key)
+    noise = jax.random.uniform(k_noise, (18,), minval=-1.0, maxval=1.0)
+    return noise * joint_noise, k_state
+
+
 class StandupEnv:
     """Holds the static model; `reset` and `step` are pure and jittable."""
+
+    backend = "mjx"
 
     def __init__(self, model_path=None, motion_cfg: motion.MotionConfig | None = None):
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
@@ -165,10 +174,9 @@ class StandupEnv:
     # (steps 9-10) and fall back, while it reached the goal on the CPU.
     @_full_precision
     def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
-        k_noise, k_state = jax.random.split(key)
-        noise = jax.random.uniform(k_noise, (18,), minval=-1.0, maxval=1.0)
+        noise, k_state = initial_noise(key, params.joint_noise)
         qpos = jnp.asarray(self.mj_model.qpos0, self._data0.qpos.dtype)
-        qpos = qpos.at[self._qpos_adr].add(noise * params.joint_noise)
+        qpos = qpos.at[self._qpos_adr].add(noise.astype(qpos.dtype))
         d = self._data0.replace(qpos=qpos)
         d = mjx.forward(self._model(params), d)
         return EnvState(
