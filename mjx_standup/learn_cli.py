@@ -86,12 +86,22 @@ def cmd_statespace(args) -> int:
     import jax
     import mujoco
 
+    from mjx_standup.sim.cpu_batch import make_env
+
+    env = make_env()
+    device = (
+        f"MuJoCo C, {os.cpu_count()} threads"
+        if env.backend == "mujoco"
+        else f"MJX on {jax.devices()[0]}"
+    )
     config = dict(
         command="statespace",
         preset=args.preset,
         pipe=dataclasses.asdict(cfg),
+        backend=env.backend,
+        motion=env.motion.to_dict(),
         versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
-        device=str(jax.devices()[0]),
+        device=device,
         date=time.strftime("%Y-%m-%d %H:%M:%S"),
     )
     print(
@@ -100,7 +110,7 @@ def cmd_statespace(args) -> int:
         f"on {config['device']}",
         file=sys.stderr,
     )
-    result = pipe.generate(cfg, progress=_progress(cfg.prefixes))
+    result = pipe.generate(cfg, env, progress=_progress(cfg.prefixes))
     pipe.save(result, states)
     config["result"] = dict(
         states=result.n_states,
@@ -134,6 +144,15 @@ LEARN_PRESETS = {
         max_steps=16,
         joint_noise_deg=0.0,
         counts_capacity=1 << 16,
+    ),
+    # The demo's default: enough noise-free episodes that the counts of the
+    # scripted path outgrow the pseudo-counts (MuJoCo C, a few minutes on 2 cores).
+    "demo": dict(
+        episodes=2048,
+        batch=64,
+        max_steps=20,
+        joint_noise_deg=0.0,
+        counts_capacity=1 << 18,
     ),
     "paper": dict(episodes=100_000, batch=4096, max_steps=30),
 }
@@ -211,7 +230,7 @@ def cmd_learn(args) -> int:
 # The names of learn.pipe.PRESETS, spelled out: building the parser must not import
 # the simulator (MuJoCo picks its GL platform when first imported, and `scripted
 # --render` sets it only once it knows it renders). tests/test_learn_pipe.py checks.
-PIPE_PRESETS = ("paper", "tiny")
+PIPE_PRESETS = ("demo", "paper", "tiny")
 
 
 def add_commands(sub) -> None:

@@ -24,6 +24,15 @@ SWEEP_PRESETS = {
         statespace="tiny",
         learn="tiny",
     ),
+    # The demo's default (MuJoCo C on a CPU): the tiny preset's faults, with more
+    # iterations and episodes, on the demo pipe and learning run.
+    "demo": dict(
+        monitor=dict(iterations=5, episodes=30, max_steps=20, joint_noise_deg=0.0),
+        faults=("none", "action:top1", "actuator:left_elbow"),
+        seeds=1,
+        statespace="demo",
+        learn="demo",
+    ),
     # The paper's experiments at full scale (for a GPU).
     "paper": dict(
         monitor=dict(iterations=10, episodes=50, max_steps=30, joint_noise_deg=2.0),
@@ -225,16 +234,19 @@ def cmd_demo(args) -> int:
     out = args.out
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
+    preset = SWEEP_PRESETS[args.preset]
     print("== 1/4 the scripted stand-up (MuJoCo C)", file=sys.stderr)
     if cli_main(["scripted", "--backend", "mujoco"]) not in (0, 1):
         return 2
-    print("\n== 2/4 pipe state space and Q-learning (tiny presets)", file=sys.stderr)
+    print(
+        f"\n== 2/4 pipe state space and Q-learning ({args.preset} presets)",
+        file=sys.stderr,
+    )
     run = os.path.join(out, "learn")
-    _learn_stage(run, "tiny", "tiny")
+    _learn_stage(run, preset["statespace"], preset["learn"])
     print("\n== 3/4 check and repair of the learned policy", file=sys.stderr)
     cli_main(["repair", run, "--mode", "total"])
     print("\n== 4/4 runtime monitoring under faults", file=sys.stderr)
-    preset = SWEEP_PRESETS["tiny"]
     from mjx_standup.monitor import MonitorConfig
 
     cfg = MonitorConfig(**preset["monitor"])
@@ -312,8 +324,14 @@ def add_commands(sub) -> None:
     s.add_argument("--resume", action="store_true")
     s.set_defaults(func=cmd_sweep)
 
-    d = sub.add_parser("demo", help="the whole pipeline on its tiny default")
+    d = sub.add_parser("demo", help="the whole pipeline, from nothing")
     d.add_argument("--out", default=os.path.join("runs", "demo"), metavar="DIR")
+    d.add_argument(
+        "--preset",
+        choices=("tiny", "demo"),
+        default="demo",
+        help="demo (default: minutes on a 2-core CPU) or tiny (under a minute)",
+    )
     d.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("plot", help="redraw the figures and summary of a run")

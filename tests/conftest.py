@@ -27,12 +27,21 @@ def storm_files():
 
 
 # One MJX environment and one tiny learned run for the whole session: MJX compiles
-# slowly on a CPU, and jitted programs are cached per environment.
+# slowly on a CPU, and jitted programs are cached per environment. The shared pipe,
+# learning run and monitoring use the MuJoCo C backend (sim_env), as the command
+# line does on a CPU; the MJX tests compare MJX against it robot by robot.
 @pytest.fixture(scope="session")
 def mjx_env():
     from mjx_standup.sim.env import StandupEnv
 
     return StandupEnv()
+
+
+@pytest.fixture(scope="session")
+def sim_env():
+    from mjx_standup.sim.cpu_batch import make_env
+
+    return make_env("mujoco")
 
 
 @pytest.fixture(scope="session")
@@ -50,19 +59,19 @@ TINY_PIPE = dict(prefixes=3, actions=(475, 579, 12, 364), repetitions=1)
 
 
 @pytest.fixture(scope="session")
-def tiny_states(mjx_env, tmp_path_factory):
-    """states.npz of the TINY_PIPE pipe."""
+def tiny_states(sim_env, tmp_path_factory):
+    """states.npz of the TINY_PIPE pipe (MuJoCo C)."""
     from mjx_standup.learn import pipe
 
     cfg = pipe.PipeConfig(**TINY_PIPE)
     path = tmp_path_factory.mktemp("pipe") / "states.npz"
-    pipe.save(pipe.generate(cfg, mjx_env), path)
+    pipe.save(pipe.generate(cfg, sim_env), path)
     return path
 
 
 @pytest.fixture(scope="session")
-def learned_run(mjx_env, tiny_states, learn_cfg, tmp_path_factory):
-    """A finished learning run on `tiny_states` (never modified by tests)."""
+def learned_run(sim_env, tiny_states, learn_cfg, tmp_path_factory):
+    """A finished learning run on `tiny_states`, MuJoCo C (never modified)."""
     import shutil
 
     from mjx_standup.learn import run as R
@@ -70,5 +79,5 @@ def learned_run(mjx_env, tiny_states, learn_cfg, tmp_path_factory):
     d = tmp_path_factory.mktemp("full") / "run"
     d.mkdir()
     shutil.copy(tiny_states, d / "states.npz")
-    R.learn(str(d), learn_cfg, env=mjx_env)
+    R.learn(str(d), learn_cfg, env=sim_env)
     return str(d)

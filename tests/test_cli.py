@@ -64,6 +64,14 @@ def test_check_names_a_missing_file():
     assert_one_line_error(cli("check", "no/such.tra", "no/such.lab"), "no/such.tra")
 
 
+def test_scripted_stands_up_alone_in_mjx_in_float32():
+    """One robot on MJX in float32 (the suite's other MJX runs are float64)."""
+    proc = cli("--dtype", "float32", "scripted", "--backend", "mjx", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["outcome"] == "goal" and out["steps"] == len(SCRIPTED)
+
+
 def test_scripted_json_on_mujoco_reaches_the_goal():
     proc = cli("scripted", "--backend", "mujoco", "--json")
     assert proc.returncode == 0, proc.stderr

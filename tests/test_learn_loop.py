@@ -52,16 +52,16 @@ def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg):
 
 
 def test_resume_after_interruption_equals_an_uninterrupted_run(
-    mjx_env, tiny_states, learn_cfg, learned_run, tmp_path
+    sim_env, tiny_states, learn_cfg, learned_run, tmp_path
 ):
     run = new_run(tmp_path, tiny_states, "interrupted")
-    R.learn(run, learn_cfg, env=mjx_env, stop_after=1)  # "killed" after one batch
+    R.learn(run, learn_cfg, env=sim_env, stop_after=1)  # "killed" after one batch
     assert len(metrics(run)) == 1
     with pytest.raises(R.RunError, match="--resume"):
-        R.learn(run, learn_cfg, env=mjx_env)  # a new run would overwrite it
+        R.learn(run, learn_cfg, env=sim_env)  # a new run would overwrite it
     with open(os.path.join(run, "metrics.jsonl"), "a") as f:
         f.write('{"batch": 1, "episo')  # a line cut short by the interruption
-    R.learn(run, learn_cfg, env=mjx_env, resume=True)
+    R.learn(run, learn_cfg, env=sim_env, resume=True)
     for name in ("q.npy",):
         np.testing.assert_array_equal(
             np.load(os.path.join(run, name)), np.load(os.path.join(learned_run, name))
@@ -75,12 +75,12 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(
     assert metrics(run) == metrics(learned_run)
 
 
-def test_resume_needs_a_checkpoint(mjx_env, tiny_states, learn_cfg, tmp_path):
+def test_resume_needs_a_checkpoint(sim_env, tiny_states, learn_cfg, tmp_path):
     run = new_run(tmp_path, tiny_states, "fresh")
     with pytest.raises(R.RunError, match="nothing to resume"):
-        R.learn(run, learn_cfg, env=mjx_env, resume=True)
+        R.learn(run, learn_cfg, env=sim_env, resume=True)
     with pytest.raises(R.RunError, match="statespace"):
-        R.learn(str(tmp_path / "missing"), learn_cfg, env=mjx_env)
+        R.learn(str(tmp_path / "missing"), learn_cfg, env=sim_env)
 
 
 def test_prefix_start_distribution():

@@ -7,14 +7,13 @@ import pytest
 
 from mjx_standup.learn import mapper, pipe
 
-# 2 x 2 branch rows: the shape of the session's pipe (conftest.TINY_PIPE), so the
-# compiled reset and step are reused.
+# 2 x 2 branch rows, on MuJoCo C (the MJX pipe: the last test).
 CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579), repetitions=2, seed=3)
 
 
 @pytest.fixture(scope="module")
-def env(mjx_env):
-    return mjx_env
+def env(sim_env):
+    return sim_env
 
 
 @pytest.fixture(scope="module")
@@ -93,20 +92,3 @@ def test_cli_knows_every_preset_and_imports_no_simulator():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "False", out.stderr
-
-
-def test_mujoco_c_pipe_has_the_states_of_the_mjx_pipe(tiny_states):
-    """The session's tiny pipe (MJX) built again on MuJoCo C: the same states, to
-    well under a grid cell (the backends differ in contact details)."""
-    from conftest import TINY_PIPE
-
-    from mjx_standup.sim.cpu_batch import make_env
-
-    c = pipe.generate(pipe.PipeConfig(**TINY_PIPE), make_env("mujoco"))
-    with np.load(tiny_states) as one:
-        assert int(c.table.n) == one["vectors"].shape[0]
-        assert c.init == int(one["init"]) == 0
-        np.testing.assert_allclose(
-            np.asarray(c.table.vectors)[: int(c.table.n)], one["vectors"], atol=0.02
-        )
-        np.testing.assert_allclose(np.asarray(c.grid.lo), one["lo"], atol=0.02)

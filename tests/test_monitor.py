@@ -31,9 +31,9 @@ SCENARIOS = [Scenario("none"), Scenario("action:top1", episodes=3)]
 
 
 @pytest.fixture(scope="module")
-def monitored(mjx_env, learned_run, tmp_path_factory):
+def monitored(sim_env, learned_run, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("mon") / "m")
-    result = monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env)
+    result = monitor(learned_run, out, SCENARIOS, CFG, env=sim_env)
     return out, result
 
 
@@ -108,19 +108,19 @@ def test_episodes_add_their_transitions_to_the_counts(monitored, learned_run):
 
 
 def test_resume_after_interruption_equals_an_uninterrupted_run(
-    monitored, mjx_env, learned_run, tmp_path
+    monitored, sim_env, learned_run, tmp_path
 ):
     out_full, _ = monitored
     out = str(tmp_path / "m")
-    monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env, stop_after=1)
+    monitor(learned_run, out, SCENARIOS, CFG, env=sim_env, stop_after=1)
     with pytest.raises(MonitorError, match="--resume"):
-        monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env)
+        monitor(learned_run, out, SCENARIOS, CFG, env=sim_env)
     with pytest.raises(MonitorError, match="other settings"):
-        monitor(learned_run, out, SCENARIOS[:1], CFG, env=mjx_env, resume=True)
+        monitor(learned_run, out, SCENARIOS[:1], CFG, env=sim_env, resume=True)
     path = os.path.join(out, SCENARIOS[0].slug, "iterations.csv")
     with open(path, "a") as f:
         f.write("1,3,0")  # a row cut short by the interruption
-    monitor(learned_run, out, SCENARIOS, CFG, env=mjx_env, resume=True)
+    monitor(learned_run, out, SCENARIOS, CFG, env=sim_env, resume=True)
     for sc in SCENARIOS:
         a = read_csv(os.path.join(out, sc.slug, "iterations.csv"))
         b = read_csv(os.path.join(out_full, sc.slug, "iterations.csv"))
@@ -136,11 +136,11 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(
             np.testing.assert_array_equal(x[k], y[k])
 
 
-def test_stop_reasons(mjx_env, learned_run, tmp_path):
+def test_stop_reasons(sim_env, learned_run, tmp_path):
     """With λ = 1 the first policy already meets the bound: stop after one row.
     (The same scenarios as above: the compiled episode program is reused.)"""
     cfg = MonitorConfig(iterations=3, episodes=4, max_steps=6, bound=1.0)
-    res = monitor(learned_run, str(tmp_path / "b"), SCENARIOS, cfg, env=mjx_env)
+    res = monitor(learned_run, str(tmp_path / "b"), SCENARIOS, cfg, env=sim_env)
     for r in res.values():
         assert r["reason"] == "bound" and len(r["rows"]) == 1
 

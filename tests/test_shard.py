@@ -45,10 +45,12 @@ def sharded(learned_run, tmp_path_factory):
 
 
 def test_sharded_pipe_equals_one_device(sharded, tiny_states):
-    """Same states; the float values agree to well under a grid cell, not to the
-    bit: MJX on XLA:CPU is not batch-size invariant in the last bits (one action of
-    the stand-up on a batch of 4 and on a batch of 1 differed by 3e-15), and an
-    action's ten control periods of contact amplify that (up to 6e-3 seen here)."""
+    """The pipe on MJX over 4 devices and the session's pipe (one device, MuJoCo
+    C): same states; the float values agree to well under a grid cell, not to the
+    bit: the two backends differ in contact details, and MJX on XLA:CPU is not
+    batch-size invariant in the last bits either (one action of the stand-up on a
+    batch of 4 and on a batch of 1 differed by 3e-15); an action's ten control
+    periods of contact amplify that (up to 6e-3 seen here)."""
     out, report = sharded
     assert report["devices"] == 4
     with np.load(tiny_states) as one, np.load(out / "states.npz") as four:
@@ -65,8 +67,10 @@ def test_sharded_learning_gives_the_same_q_and_counts(sharded, learned_run):
     run4 = out / "run"
     q1 = np.load(os.path.join(learned_run, "q.npy"))
     q4 = np.load(run4 / "q.npy")
-    # Same episodes bit for bit; Q's scatter-adds of a batch are summed per device
-    # and then across devices, so Q may differ in the last bits of float32.
+    # The session's run is on MuJoCo C, this one on MJX over 4 devices: the same
+    # episodes bit for bit (same key streams, same choices, same mapped states);
+    # Q's scatter-adds of a batch are summed per device and then across devices,
+    # so Q may differ in the last bits of float32.
     np.testing.assert_allclose(q4, q1, rtol=1e-6, atol=1e-4)
     with np.load(os.path.join(learned_run, "counts.npz")) as c1:
         with np.load(run4 / "counts.npz") as c4:

@@ -13,7 +13,7 @@ from mjx_standup.sim import constants as C
 from mjx_standup.sim import task
 from mjx_standup.sim.actions import encode
 from mjx_standup.sim.cpu import CpuStandup
-from mjx_standup.sim.env import EnvParams, StandupEnv, batch_rollout
+from mjx_standup.sim.env import EnvParams, StandupEnv, batch_rollout, initial_noise
 from mjx_standup.sim.faults import parse_fault
 from mjx_standup.sim.scripted import SCRIPTED
 
@@ -37,11 +37,11 @@ SHORT = [
 T = len(SCRIPTED)
 # One compiled batch serves every test: the fault robots play SHORT and then stand
 # still (null actions); the next robot plays the scripted stand-up, unperturbed,
-# and the last three play it perturbed (±2° joint noise, friction × 0.8, 1.0, 1.2).
+# and the last two play it perturbed (±2° joint noise, friction × 0.8 and 1.2).
 ACTIONS = [row + [C.NULL_ACTION] * (T - len(row)) for row in SHORT]
-ACTIONS += [list(SCRIPTED)] * 4
+ACTIONS += [list(SCRIPTED)] * 3
 STANDUP = len(SHORT)  # row of the stand-up
-PERTURBED = {STANDUP + 1: 0.8, STANDUP + 2: 1.0, STANDUP + 3: 1.2}  # row: friction
+PERTURBED = {STANDUP + 1: 0.8, STANDUP + 2: 1.2}  # row: friction
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,9 @@ def batch():
     final, (obs, outcome, height, periods) = batch_rollout(
         env, keys, jnp.asarray(ACTIONS, jnp.int32), stacked, batched_params=True
     )
-    start = np.asarray(jax.vmap(env.reset)(keys, stacked).data.qpos)
+    noise, _ = jax.jit(jax.vmap(initial_noise))(keys, stacked.joint_noise)
+    start = np.tile(env.mj_model.qpos0, (len(ACTIONS), 1))
+    start[:, env.spec.qpos_adr] += np.asarray(noise)
     return env, np.asarray(obs), np.asarray(outcome), np.asarray(height), final, start
 
 

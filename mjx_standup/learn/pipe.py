@@ -81,6 +81,10 @@ PRESETS = {
         joint_noise_deg=0.0,
         friction_jitter=0.0,
     ),
+    # The demo's (`mjx-standup demo`, MuJoCo C on a CPU): every prefix x all 728
+    # actions, one unperturbed repetition, so that the noise-free learning and
+    # monitoring episodes stay in the pipe while exploring every action.
+    "demo": PipeConfig(repetitions=1, joint_noise_deg=0.0, friction_jitter=0.0),
     # The paper's scale (for a GPU): every prefix x 728 actions x 10 repetitions.
     "paper": PipeConfig(),
 }

@@ -147,6 +147,8 @@ def learn(
             learn=_config_dict(cfg),
             learn_versions=dict(jax=jax.__version__),
             learn_device=str(jax.devices()[0]),
+            learn_backend=env.backend,
+            learn_motion=env.motion.to_dict(),
         )
         _atomic(cfg_path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
         q = qlearn.init(int(table.n))

@@ -387,6 +387,10 @@ def monitor(
     specs = [r[0] for r in resolved]
     episodes = [s.episodes or cfg.episodes for s in scenarios]
     meta = _config_json(cfg, scenarios, run, specs, top)
+    if env is None:
+        from mjx_standup.sim.cpu_batch import make_env
+
+        env = make_env()
     os.makedirs(out, exist_ok=True)
     cfg_path = os.path.join(out, "config.json")
     ckpt = os.path.join(out, "checkpoint.npz")
@@ -412,6 +416,8 @@ def monitor(
             raise MonitorError(f"{out} already holds a monitoring run (use --resume)")
         meta["versions"] = _versions()
         meta["device"] = str(jax.devices()[0])
+        meta["backend"] = env.backend
+        meta["motion"] = env.motion.to_dict()
         write_text(cfg_path, json.dumps(meta, indent=1))
         for w in writers:
             w.trim(0)
@@ -425,10 +431,6 @@ def monitor(
         policies = [sigma0] * len(scenarios)
         reasons = [0] * len(scenarios)
         done = 0
-    if env is None:
-        from mjx_standup.sim.cpu_batch import make_env
-
-        env = make_env()
     group = np.repeat(np.arange(len(scenarios)), episodes)
     noise = math.radians(cfg.joint_noise_deg)
     faults = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[r[1] for r in resolved])
