@@ -2,7 +2,8 @@
 
 Pipe: `--prefixes` prefixes × `--actions` actions (the first N non-null ids, or all
 728) × `--repetitions`, timed end to end with compile reported apart (a second,
-warm call). Q-learning: `--batches` batches of B robots for each B in `--batch`,
+warm call). Q-learning: `--batches` batches of B robots for each B in `--batch`, on each
+backend of `--backends` (mjx, mujoco),
 on the pipe just built, warm (the first batch of each B, which compiles, is timed
 apart). Targets (learn issue): paper-scale pipe ≤ 60 s and ≥ 100K episodes in
 ≤ 5 min on one H100.
@@ -27,7 +28,7 @@ import numpy as np
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop, pipe
 from mjx_standup.sim import constants as C
-from mjx_standup.sim.env import StandupEnv
+from mjx_standup.sim.cpu_batch import make_env
 
 
 def main(argv=None):
@@ -41,13 +42,22 @@ def main(argv=None):
     ap.add_argument("--max-steps", type=int, default=30, dest="max_steps")
     ap.add_argument("--out")
     ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    ap.add_argument("--backends", default="mjx", help="mjx, mujoco or both")
     args = ap.parse_args(argv)
     from mjx_standup import set_dtype
 
     set_dtype(args.dtype)
     ids = np.arange(C.N_INCREMENT_ACTIONS)
     ids = ids[ids != C.NULL_ACTION][: args.actions]
-    env = StandupEnv()
+    out = []
+    for backend in args.backends.split(","):
+        out.append(run(args, ids, make_env(backend)))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+def run(args, ids, env):
     cfg = pipe.PipeConfig(
         prefixes=args.prefixes,
         actions=tuple(int(a) for a in ids),
@@ -58,6 +68,7 @@ def main(argv=None):
         date=time.strftime("%Y-%m-%d"),
         machine=f"{platform.node()} {os.cpu_count()} cpus",
         device=str(jax.devices()[0]),
+        backend=env.backend,
         jax=jax.__version__,
         pipe=dict(prefixes=cfg.prefixes, actions=len(ids), repetitions=cfg.repetitions),
     )
@@ -105,10 +116,8 @@ def main(argv=None):
             last_outcomes=summary["outcomes"],
         )
         row["learn"].append(r)
-        print(json.dumps(r), flush=True)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(row, f, indent=1)
+        print(json.dumps(dict(backend=env.backend, **r)), flush=True)
+    return row
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Benchmark batched stand-up rollouts: MJX (jit + vmap) against MuJoCo C
-(`mujoco.batch` on all cores), same model, same action semantics, same machine.
+(`sim.cpu_batch.CpuBatch` on all cores), same model, same action execution
+(sim/motion.py), same machine.
 
-Each robot plays the scripted sequence from the supine start; an action sets
-targets and then simulates 50 ms control periods until the robot is stationary
+Each robot plays the scripted sequence from the supine start; an action moves the
+servo setpoints and simulates 50 ms control periods until the robot has settled
 (at most 20). Reported per batch size:
 - action steps/s: robots x actions / wall time;
 - physics steps/s: useful mj_steps (periods each robot needed x substeps) / time;
@@ -23,11 +24,8 @@ import time
 import jax
 import jax.numpy as jnp
 import mujoco
-import mujoco.batch
 import numpy as np
 
-from mjx_standup.sim import constants as C
-from mjx_standup.sim.actions import decode
 from mjx_standup.sim.scripted import SCRIPTED
 
 
@@ -65,48 +63,18 @@ def bench_mjx(batch: int, actions):
 
 
 def bench_mujoco(batch: int, actions, nthread: int):
-    from mjx_standup.sim.base import load_model, robot_spec
+    """The MuJoCo C backend (`sim.cpu_batch.CpuBatch`: mujoco.batch threads, only
+    the robots still settling step), same execution as MJX."""
+    from mjx_standup.sim.cpu_batch import CpuBatch
 
-    model = load_model()
-    spec = robot_spec(model)
-    sim = mujoco.batch.Batch(model, nsim=batch, nthread=nthread)
-    qpos, ctrl = sim.bind("qpos"), sim.bind("ctrl")
-    com = sim.bind("subtree_com")
-    qpos[:] = model.qpos0
-    sim.forward()
-    sub = int(round(C.CONTROL_PERIOD_S / model.opt.timestep))
+    sim = CpuBatch(batch, threads=nthread)
     useful = 0
-
-    def raw():
-        return np.concatenate(
-            [com[:, spec.torso_body], qpos[:, 3:7], qpos[:, spec.qpos_adr]], axis=1
-        )
-
     t0 = time.perf_counter()
     for a in actions:
-        vec = decode(a).astype(float)
-        q = qpos[:, spec.qpos_adr].copy()
-        target = q.copy()
-        for g in range(6):
-            for j in spec.group_joint[g]:
-                target[:, j] = q[:, j] + C.STEP_RAD * vec[g]
-        target[:, spec.held_joint] = 0.0
-        ctrl[:, spec.actuator] = np.clip(target, spec.lo, spec.hi)
-        moving = np.ones(batch, bool)
-        prev = raw()
-        for _ in range(C.MAX_PERIODS):
-            ids = np.flatnonzero(moving)
-            if ids.size == 0:
-                break
-            sim.step(ids=ids, nstep=sub)
-            useful += ids.size * sub
-            now = raw()
-            moving[ids] = (
-                np.max(np.abs(now[ids] - prev[ids]), axis=1) >= C.STATIONARY_TOL
-            )
-            prev = now
+        sim.step(np.full(batch, a))
+        useful += int(sim.periods.sum()) * sim.substeps
     seconds = time.perf_counter() - t0
-    return dict(seconds=seconds, useful=useful, height=float(qpos[:, 2].mean()))
+    return dict(seconds=seconds, useful=useful, height=float(sim.qpos[:, 2].mean()))
 
 
 def main(argv=None):

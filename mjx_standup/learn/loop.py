@@ -8,7 +8,7 @@ result, and records (s, a, r, s', done). A robot's episode ends at a terminal st
 scan the batch's transitions update Q once (qlearn.update: duplicates averaged) and
 are added to the observation counts; then α and ε decay (×0.999 while > 0.1).
 
-Episodes may start from a prefix of the scripted stand-up (REFERENCE.md): robot b
+Episodes may start from a prefix of the scripted stand-up (docs/PROTOCOL.md): robot b
 plays SCRIPTED[:i] first, with P(i) = (n − i) / (n(n+1)/2) over i = 0..n−1, and those
 steps are recorded like any other. Before learning, Q is initialised to 10 and the
 scripted trajectories (of one batch of perturbed robots) are replayed `warm_passes`
@@ -429,7 +429,7 @@ def _replay(q, rec, gamma, passes: int):
 
 
 def warm_start(env, cfg: LearnConfig, q, table, grid, key):
-    """Q after replaying scripted trajectories with α = 1 (REFERENCE.md: recorded 50
+    """Q after replaying scripted trajectories with α = 1 (the reference: recorded 50
     times, replayed 5 times), and those transitions for the counts. Here one batch
     of `cfg.batch` perturbed robots plays the whole scripted sequence (the same
     compiled program as learning; the first `max_steps` steps of it), replayed

@@ -1,7 +1,8 @@
 """The state-action "pipe" around the scripted stand-up: the discretized state space.
 
-After REFERENCE.md "State-space generation": for every prefix length t of the scripted
-sequence, play the prefix, then each non-null increment action once; repeat R times.
+After the reference implementation (docs/PROTOCOL.md, "Pipe"): for every prefix
+length t of the scripted sequence, play the prefix, then each non-null increment
+action once; repeat R times.
 Our repetitions differ by seeded perturbations of the start (uniform initial joint
 noise of ±`joint_noise_deg` and a sliding-friction factor in 1 ± `friction_jitter`,
 one draw per repetition), since MJX itself is deterministic.

@@ -1,8 +1,9 @@
 """Tabular ε-greedy Q-learning on a dense Q [S, 730], as pure init/update functions.
 
-Rules after REFERENCE.md "Q-learning": Q starts at a constant (10); α = 0.5 decays
-×0.999 per batch while above 0.1; ε = 0.15 likewise; γ = 0.9. Everything one may
-sweep lives in `QParams` (a pytree), nothing in globals.
+Rules of the reference (docs/PROTOCOL.md, "Q-learning"): Q starts at a constant
+(10); α = 0.5 decays ×0.999 per batch while above 0.1; ε = 0.15 likewise;
+γ = 0.9. Everything one may sweep lives in `QParams` (a pytree), nothing in
+globals.
 
 A batch of B transitions (s, a, r, s', done) updates Q in one step. Duplicate
 (s, a) pairs inside one batch are **averaged**: every occurrence computes its target

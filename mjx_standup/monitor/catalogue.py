@@ -4,7 +4,7 @@ A fault name is a catalogue name, `action:top<k>` (the k actions the learned pol
 executes most often, which is how the paper chose its faulty actions), or anything
 the grammar of `mjx_standup.sim.faults` accepts (`partial:left_knee:0.5`,
 `random:both_elbows:10`, combinations with `+`). Each catalogue case carries the
-paper's reported outcome (REFERENCE.md) for the summary table.
+paper's reported outcome for the summary table.
 """
 
 from __future__ import annotations

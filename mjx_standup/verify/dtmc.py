@@ -8,7 +8,7 @@ policy σ is a weight per choice, so the DTMC P(s, s') = Σ_a σ(s, a) · P(s' |
 has a fixed sparsity pattern and its values are a cheap function of σ: that is what
 lets repair run as one jitted loop. No dense S×S or S×A×S array is ever formed.
 
-Rules (REFERENCE.md, "DTMC generation"):
+Rules (docs/PROTOCOL.md, "DTMC"):
 - σ from Q: softmax with temperature τ over the tried actions of a state (Q differs
   from its initial value), the null action excluded; τ = 0 is argmax. A state with no
   tried action, and every terminal state, takes the reset action.

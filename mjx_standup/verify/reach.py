@@ -1,6 +1,6 @@
 """Sound reachability P(F target) on sparse DTMCs, as jitted fixed points.
 
-Method (STYLE.md rule 8):
+Method (graph precomputation before numerics):
 1. Graph precomputation (host, scipy.sparse.csgraph): `no` = states that cannot
    reach the target (value 0), `yes` = target states and those that reach it with
    probability 1 (every path avoiding the target can still reach it). The rest are
@@ -15,8 +15,8 @@ Method (STYLE.md rule 8):
    `lax.while_loop` until max(u − l) ≤ 2ε; the midpoint is reported with the
    certified bound max(u − l)/2 ≤ ε.
 
-Plain value iteration with a "successive iterates differ < ε" stop is unsound
-(REFERENCE.md): it is never used here. Interval iteration alone is sound but needs
+Plain value iteration with a "successive iterates differ < ε" stop is unsound:
+it is never used here. Interval iteration alone is sound but needs
 ~N² steps on a gambler's ruin of size N; the Krylov candidate makes that O(1)
 iterations of refinement in practice, while keeping the certificate.
 """
