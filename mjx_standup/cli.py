@@ -191,8 +191,12 @@ def _run_model(run: str, tau: float):
         learned = load_learned(run)
     except MonitorError as e:
         raise UserError(str(e)) from None
-    policy = initial_policy(learned, tau)
-    model, w = build_choice_model(policy, learned.counts, learned.special)
+    try:
+        policy = initial_policy(learned, tau)
+        model, w = build_choice_model(policy, learned.counts, learned.special)
+        model.dtmc(w)  # refuses NaNs and rows that do not sum to one
+    except ValueError as e:
+        raise UserError(f"{run}: {e}") from None
 
     def write(path, weights):
         tmp = f"{path}.tmp{os.getpid()}.npz"

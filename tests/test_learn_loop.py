@@ -208,3 +208,36 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
             np.where(valid, np.asarray(rec[1][k]), 0),
             err_msg=str(k),
         )
+
+
+@pytest.mark.parametrize("poison", ["tau", "nan", "inf", "neginf"])
+def test_repair_never_calls_a_non_finite_run_safe(learned_run, tmp_path, poison):
+    """`repair RUN --tau nan`, or a q.npy with one NaN / +inf / all −inf: one line,
+    exit 2, no verdict (a NaN used to drop mass and print 'λ reached')."""
+    import shutil
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    shutil.copytree(learned_run, run)
+    (run / "policy_repaired.npz").unlink(missing_ok=True)  # another test's output
+    args = ["repair", str(run)]
+    if poison == "tau":
+        args += ["--tau", "nan"]
+    else:
+        q = np.load(run / "q.npy")
+        if poison == "neginf":
+            q[:] = -np.inf
+        else:
+            q[0, 3] = np.nan if poison == "nan" else np.inf
+        np.save(run / "q.npy", q)
+    out = subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", *args],
+        capture_output=True,
+        text=True,
+    )
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2, out.stderr
+    assert len(lines) == 1 and "error:" in lines[0], out.stderr
+    assert "reached" not in out.stdout + out.stderr
+    assert not (run / "policy_repaired.npz").exists()

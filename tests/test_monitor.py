@@ -162,6 +162,17 @@ def test_fault_names_resolve_and_typos_list_the_catalogue():
         catalogue.resolve("action:top1")
     assert set(catalogue.PAPER_FAULTS) <= set(catalogue.CATALOGUE)
     assert len(catalogue.PAPER_FAULTS) == 9
+    # The paper's faulty actions were its policy's most frequent; so are ours, and
+    # those cases carry the paper's rows for 579 and 579 + 337.
+    assert catalogue.PAPER_FAULTS[1:3] == ("action:top1", "action:top2")
+    for top, paper in (
+        ("action:top1", "action:579"),
+        ("action:top2", "action:579,337"),
+    ):
+        assert (
+            catalogue.CATALOGUE[top].paper_after
+            == catalogue.CATALOGUE[paper].paper_after
+        )
 
 
 def test_top_actions_weighs_the_policy_by_visits():
@@ -224,6 +235,9 @@ def test_cli_errors_are_one_line(learned_run, tmp_path, monitored):
     assert "unknown joint 'left_elbo'" in r.stderr and "catalogue" in r.stderr
     r = cli("monitor", "--run", str(tmp_path / "nope"), "--fault", "none")
     assert r.returncode == 2 and "no such run directory" in r.stderr
+    r = cli("monitor", "--run", learned_run, "--fault", "none", "--noise", "nan")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "finite" in r.stderr and "catastrophic" not in r.stdout
     r = cli("sweep", "--out", str(tmp_path / "s"), "--deltas", "1.5")
     assert r.returncode == 2 and "schedule" in r.stderr
     assert not os.path.exists(tmp_path / "s")  # nothing learned or written

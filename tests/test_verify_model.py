@@ -171,3 +171,31 @@ def test_optimal_bound_on_the_known_example():
     opt = optimal_bound(model)
     assert opt.failure == pytest.approx(0.01)
     assert opt.weights[1] == 1.0  # action 20
+
+
+def test_non_finite_q_or_tau_is_refused_never_read_as_safe():
+    q = np.full((4, 730), 10.0)
+    q[0, 5] = 20.0
+    for bad in (np.nan, np.inf, -np.inf):
+        q2 = q.copy()
+        q2[0, 7] = bad
+        with pytest.raises(ValueError, match="non-finite"):
+            policy_from_q(q2)
+    for tau in (np.nan, np.inf, -5.0):
+        with pytest.raises(ValueError, match="tau"):
+            policy_from_q(q, tau=tau)
+
+
+def test_a_model_built_in_memory_is_checked_as_a_file_is():
+    """Weights that are NaN, or that do not sum to one, would drop mass and make
+    P(F unsafe) look like 0: the DTMC refuses them."""
+    special = SpecialStates(0, 2, 3, 4, 5)
+    n = np.array([500, 500])
+    counts = (np.array([0, 1]), np.array([12, 40]), np.array([1, 5]), n)
+    policy = np.zeros((6, 730))
+    policy[0, 12] = policy[1, 40] = 1.0
+    model, w = build_choice_model(policy, counts, special)
+    model.dtmc(w)  # a good one passes
+    for broken in (np.where(w == w.max(), np.nan, w), w * 0.5):
+        with pytest.raises(ValueError, match="sum to one|finite"):
+            model.dtmc(broken)

@@ -85,6 +85,9 @@ class LearnConfig:
             raise ValueError("warm_passes must be ≥ 0 and checkpoint_every ≥ 1")
         if not (0 < self.alpha <= 1 and 0 <= self.gamma < 1 and 0 <= self.epsilon <= 1):
             raise ValueError("need 0 < alpha ≤ 1, 0 ≤ gamma < 1, 0 ≤ epsilon ≤ 1")
+        for name, v in dataclasses.asdict(self.rewards).items():
+            if not math.isfinite(v):
+                raise ValueError(f"the {name} reward must be a finite number, got {v}")
 
     @property
     def n_batches(self) -> int:

@@ -75,26 +75,31 @@ CATALOGUE: dict[str, Case] = {
             "never goal",
             "catastrophic",
         ),
+        # The paper's 579 and 337 were its policy's most frequent actions; on our
+        # sequence neither is scripted, so these two carry the paper's rows.
         Case(
             "action:top1",
-            "(the most frequent action of the learned policy collides)",
-            "",
-            "",
+            "all episodes collided (paper: action 579)",
+            "from iteration 4: 45 goal / 15 collided, no further gain",
+            "partly",
         ),
         Case(
             "action:top2",
-            "(the two most frequent actions of the learned policy collide)",
-            "",
-            "",
+            "all collided (paper: actions 579 + 337)",
+            "oscillates collided/far, never goal",
+            "catastrophic",
         ),
     )
 }
 
-# The paper's eight cases and the baseline: what `sweep --preset paper` runs.
+# The paper's eight cases and the baseline: what `sweep --preset paper` runs. Its
+# faulty actions are chosen as the paper chose them, the learned policy's most
+# frequent (docs/PROTOCOL.md, row 2); action:579 and action:579,337 stay in the
+# catalogue under their ids.
 PAPER_FAULTS = (
     "none",
-    "action:579",
-    "action:579,337",
+    "action:top1",
+    "action:top2",
     "actuator:left_ankle_swing",
     "actuator:left_elbow",
     "actuator:both_elbows",

@@ -117,6 +117,11 @@ class MonitorConfig:
             raise MonitorError(f"the bound λ must be in [0, 1], got {self.bound}")
         if not 0 < self.improve_eps < 1 or not 0 < self.precision < 1:
             raise MonitorError("ε and the precision must be in (0, 1)")
+        for name in ("tau", "joint_noise_deg", "rescale_k"):
+            if not math.isfinite(getattr(self, name)):
+                raise MonitorError(
+                    f"{name} must be a finite number, got {getattr(self, name)}"
+                )
         if self.tau < 0 or self.joint_noise_deg < 0 or self.rescale_k <= 0:
             raise MonitorError("need τ ≥ 0, joint noise ≥ 0 and K > 0")
 
@@ -373,7 +378,10 @@ def monitor(
         raise MonitorError("two scenarios are the same (fault, schedule and seed)")
     schedules = [parse_schedule(s.schedule) for s in scenarios]
     learned = load_learned(run)
-    sigma0 = initial_policy(learned, cfg.tau)
+    try:
+        sigma0 = initial_policy(learned, cfg.tau)
+    except ValueError as e:
+        raise MonitorError(f"{run}: {e}") from None
     visits = np.bincount(
         learned.counts[0].astype(np.int64),
         weights=learned.counts[3],

@@ -1,7 +1,8 @@
-"""sim/: the Bioloid MJCF, name-resolved indices and the 730-action vocabulary.
-
-Not yet here (see the sim issue's note): the MJX step/reset, terminal detection,
-faults and a reliable scripted stand-up.
+"""sim/: the Bioloid MJCF and its robot facts, the 730-action vocabulary, action
+execution as the servos' motion engine plays it (`motion`), terminal rules (`task`),
+faults as data (`faults`), the scripted stand-up (`scripted`), and the environment on
+two backends: MJX (`env`: pure reset/step, vmapped) and MuJoCo C (`cpu`: one robot;
+`cpu_batch`: a threaded batch and `make_env`).
 """
 
 from mjx_standup.sim.actions import decode, describe, encode

@@ -43,7 +43,8 @@ the measured angles (`motion.PAPER`) in all of them.
 The paper's fault actions 579 = (-1,0,0,-1,0,1) and 337 = (0,0,0,-1,0,0) keep their
 ids, but neither is a step of this sequence. The paper chose them as the actions its
 learned policy executed most often; the fault names `action:top1` and
-`action:top2` make that choice on our learned policy (mjx_standup.monitor.catalogue).
+`action:top2` make that choice on our learned policy, and `sweep --preset paper`
+runs them in place of 579 and 579 + 337 (mjx_standup.monitor.catalogue).
 """
 
 from __future__ import annotations

@@ -139,12 +139,28 @@ class ChoiceModel:
         ).mask(names)
 
     def dtmc(self, weights: np.ndarray) -> Dtmc:
-        """The DTMC of the policy with the given per-choice weights [C]."""
+        """The DTMC of the policy with the given per-choice weights [C].
+
+        Checked as a model file is: weights finite in [0, 1] and summing to one per
+        state, every row of the result stochastic. A NaN anywhere on the way to σ
+        would otherwise drop mass and read as a safe P(F unsafe) = 0."""
         w = np.asarray(weights, np.float64)
+        if w.shape != (self.n_choices,):
+            raise ValueError(f"{w.shape[0]} weights for {self.n_choices} choices")
+        bad = np.flatnonzero(~np.isfinite(w) | (w < 0) | (w > 1 + 1e-12))
+        if bad.size:
+            s = int(self.choice_state[bad[0]])
+            raise ValueError(
+                f"policy weights must be finite probabilities: {bad.size} are not "
+                f"(first: state {s}, action {int(self.choice_action[bad[0]])}, "
+                f"{w[bad[0]]!r})"
+            )
+        per_state = np.bincount(self.choice_state, w, minlength=self.n_states)
+        _check_sums(per_state, "the policy's weights")
         src = self.choice_state[self.entry_choice]
         val = w[self.entry_choice] * self.entry_prob
         keep = val > 0
-        return Dtmc.from_coo(
+        out = Dtmc.from_coo(
             self.n_states,
             src[keep],
             self.entry_next[keep],
@@ -152,12 +168,23 @@ class ChoiceModel:
             labels=self.labels,
             init=self.init,
         )
+        _check_sums(out.row_sums(), "the DTMC's rows")
+        return out
 
     def dense_policy(self, weights: np.ndarray, n_actions: int = N_ACTIONS):
         """σ as a dense [S, n_actions] array (only for small models and tests)."""
         out = np.zeros((self.n_states, n_actions))
         out[self.choice_state, self.choice_action] = weights
         return out
+
+
+def _check_sums(sums: np.ndarray, what: str, tol: float = 1e-9) -> None:
+    bad = np.flatnonzero(~(np.abs(sums - 1.0) <= tol))
+    if bad.size:
+        raise ValueError(
+            f"{what} do not sum to one in {bad.size} states (first: state "
+            f"{int(bad[0])}, sum {sums[bad[0]]!r})"
+        )
 
 
 def policy_from_q(
@@ -176,7 +203,15 @@ def policy_from_q(
     Pass `tried` ([S, 730] bool, e.g. `tried_from_counts`) to read it from the
     observations instead.
     """
+    if not (np.isfinite(tau) and tau >= 0):
+        raise ValueError(f"tau must be a finite number ≥ 0, got {tau!r}")
     q = np.asarray(q, np.float64)
+    bad = np.argwhere(~np.isfinite(q))
+    if bad.size:
+        raise ValueError(
+            f"Q has {len(bad)} non-finite entries (first: state {bad[0][0]}, "
+            f"action {bad[0][1]}, {q[tuple(bad[0])]!r})"
+        )
     tried = (q != q_init) if tried is None else np.array(tried, bool)
     if tried.shape != q.shape:
         raise ValueError(f"tried has shape {tried.shape}, Q has {q.shape}")
