@@ -80,7 +80,21 @@ def plot_scenario(rows: list[dict], title: str, directory: str) -> list[str]:
         else:
             name = key[2:]
             ax.plot(it, v, "-^", color=COLORS[name], label=label, ms=3)
-    ax.set_ylim(-0.02, 1.02)
+    # Small probabilities (a well-known model) read on a log axis; a saturated
+    # model (values near 1) on the linear [0, 1] axis.
+    values = np.array(
+        [
+            r[k]
+            for r in rows
+            for k in ("total", "total_af", "p_fallen", "p_collided", "p_far")
+        ],
+        float,
+    )
+    if values.size and np.nanmax(values) < 0.5 and np.nanmax(values) > 0:
+        ax.set_yscale("log")
+        ax.set_ylim(max(np.nanmin(values[values > 0]) / 3, 1e-12), 1.0)
+    else:
+        ax.set_ylim(-0.02, 1.02)
     ylabel = "P(F unsafe) at the initial state"
     path = os.path.join(directory, "probabilities.png")
     paths.append(_finish(fig, ax, it, ylabel, f"{title}: unsafe probabilities", path))
