@@ -39,6 +39,24 @@ class CpuFault:
         )
 
 
+def data_flags(d: mujoco.MjData, s, peak: float):
+    """(goal, fallen, collided, unstable) of one MjData by `task.flags`."""
+    n = d.ncon
+    return task.flags(
+        np,
+        s,
+        d.xmat[s.torso_body].reshape(3, 3),
+        d.qpos[2],
+        peak,
+        d.qpos[s.qpos_adr],
+        d.qpos,
+        d.qvel,
+        np.array([d.contact[i].dist for i in range(n)]),
+        np.array([d.contact[i].geom1 for i in range(n)], int),
+        np.array([d.contact[i].geom2 for i in range(n)], int),
+    )
+
+
 class CpuStandup:
     def __init__(
         self,
@@ -97,24 +115,7 @@ class CpuStandup:
         )
 
     def flags(self):
-        d, s = self.data, self.spec
-        n = d.ncon
-        dist = np.array([d.contact[i].dist for i in range(n)])
-        g1 = np.array([d.contact[i].geom1 for i in range(n)], int)
-        g2 = np.array([d.contact[i].geom2 for i in range(n)], int)
-        return task.flags(
-            np,
-            s,
-            d.xmat[s.torso_body].reshape(3, 3),
-            d.qpos[2],
-            self.peak,
-            d.qpos[s.qpos_adr],
-            d.qpos,
-            d.qvel,
-            dist,
-            g1,
-            g2,
-        )
+        return data_flags(self.data, self.spec, self.peak)
 
     def command(self, action: int) -> tuple[np.ndarray, np.ndarray]:
         """(new goal, this action's target) [18] for an increment action."""

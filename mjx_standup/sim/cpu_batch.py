@@ -23,6 +23,7 @@ from mjx_standup.sim import constants as C
 from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
 from mjx_standup.sim.base import load_model, robot_spec
+from mjx_standup.sim.cpu import data_flags
 
 
 def _per_robot(x, n, shape=(), dtype=float) -> np.ndarray:
@@ -125,21 +126,7 @@ class CpuBatch:
 
     def flags(self, i: int):
         """(goal, fallen, collided, unstable) of robot i, as `CpuStandup.flags`."""
-        d, s = self.sim.get_data(i, self._data), self.spec
-        n = d.ncon
-        return task.flags(
-            np,
-            s,
-            d.xmat[s.torso_body].reshape(3, 3),
-            d.qpos[2],
-            self.peak[i],
-            d.qpos[s.qpos_adr],
-            d.qpos,
-            d.qvel,
-            np.array([d.contact[k].dist for k in range(n)]),
-            np.array([d.contact[k].geom1 for k in range(n)], int),
-            np.array([d.contact[k].geom2 for k in range(n)], int),
-        )
+        return data_flags(self.sim.get_data(i, self._data), self.spec, self.peak[i])
 
     # -------------------------------------------------------------- step
     def _command(self, ids, actions):
