@@ -297,9 +297,7 @@ def _c_start(keys, joint_noise, start_mode):
     return noise, k_act, start
 
 
-@functools.partial(jax.jit, static_argnames=("rewards",))
-def _c_step(values, group, sid, k_act, t, epsilon, sample_mode, start, rewards):
-    return _choose(values, group, sid, k_act, t, epsilon, sample_mode, start)
+_c_choose = jax.jit(_choose)
 
 
 @functools.partial(jax.jit, static_argnames=("rewards",))
@@ -332,7 +330,7 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     for t in range(max_steps):
         if not alive.any():
             break
-        a = _c_step(values, group, sid, k_act, jnp.int32(t), eps, mode, start, rewards)
+        a = _c_choose(values, group, sid, k_act, jnp.int32(t), eps, mode, start)
         a_host = np.asarray(a)
         sim.step(a_host, active=alive)
         sid2, code, r = _c_map(
