@@ -1,1 +1,3 @@
-"""Experiment and benchmark scripts (run as `python -m sweeps.NAME`)."""
+"""Experiment scripts over faults, δ schedules, seeds and episodes
+(`python -m sweeps.NAME`): short, copyable uses of the library that print and
+write their tables."""

@@ -84,7 +84,7 @@ def test_scripted_json_on_mujoco_reaches_the_goal():
 
 
 def test_scripted_render_writes_a_filmstrip(tmp_path):
-    from mjx_standup.sim_cli import offscreen_gl_missing
+    from mjx_standup.sim.playback import offscreen_gl_missing
 
     missing = offscreen_gl_missing()
     if missing and os.environ.get("CI") != "true":  # CI installs libosmesa6
@@ -192,7 +192,7 @@ def test_repair_writes_a_policy_csv_that_reads_back(tmp_path):
 def test_compile_cache_goes_to_the_user_cache_unless_told(monkeypatch, tmp_path):
     import jax
 
-    from mjx_standup import cli as C
+    from mjx_standup.cli import app as C
 
     before = jax.config.jax_compilation_cache_dir
     try:

@@ -79,7 +79,7 @@ def test_warm_replay_runs_backwards_so_one_pass_covers_the_trajectory():
     """Scripted replay (α = 1): two robots record the chain 0→1→2→3→goal(4) with
     +1 steps and 1000 at the goal; robot 1 stopped after two steps (padding).
     One backwards pass gives the closed-form values along the whole chain."""
-    from mjx_standup.learn.loop import _replay
+    from mjx_standup.learn.loop import Episodes, _replay
 
     steps, b = 4, 2
     s = np.array([[0, 0], [1, 1], [2, 2], [3, 3]], np.int32)
@@ -90,7 +90,7 @@ def test_warm_replay_runs_backwards_so_one_pass_covers_the_trajectory():
     done[3] = True
     valid = np.ones((steps, b), bool)
     valid[2:, 1] = False
-    rec = tuple(jnp.asarray(x) for x in (s, a, r, s2, done, valid, done))
+    rec = Episodes(*(jnp.asarray(x) for x in (s, a, r, s2, done, valid, done)))
     q0 = qlearn.init(5, 10)
     q = np.asarray(_replay(q0, rec, jnp.float32(0.9), 1))
     want = [1 + 0.9 * (1 + 0.9 * (1 + 0.9 * 1000)), 1 + 0.9 * (1 + 0.9 * 1000)]

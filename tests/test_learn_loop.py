@@ -122,9 +122,12 @@ def test_repair_reads_a_learning_run(learned_run):
     with np.load(os.path.join(learned_run, "counts.npz")) as z:
         counts = (z["s"], z["a"], z["s_next"], z["n"])
     tried = tried_from_counts(counts, q.shape)
-    model, w = build_choice_model(
-        policy_from_q(q, 10.0, terminal=[f, c, far, g], tried=tried), counts, special
+    from mjx_standup.learn.run import ACTIONS
+
+    policy = policy_from_q(
+        q, 10.0, actions=ACTIONS, terminal=[f, c, far, g], tried=tried
     )
+    model, w = build_choice_model(policy, counts, special, actions=ACTIONS)
     dtmc = model.dtmc(w)
     x = reach(dtmc, dtmc.mask(["fallen", "collided", "far"]))[0]
     assert abs(x.at(dtmc.init) - res["before"]) <= x.bound + 1e-9

@@ -83,9 +83,10 @@ def test_cli_knows_every_preset_and_imports_no_simulator():
     import subprocess
     import sys
 
-    from mjx_standup import learn_cli
+    from mjx_standup import presets
+    from mjx_standup.cli.args import PRESET_NAMES
 
-    assert set(learn_cli.PIPE_PRESETS) == set(pipe.PRESETS)
+    assert set(PRESET_NAMES) == set(presets.NAMES)
     code = (
         "import sys; from mjx_standup.cli import build_parser; build_parser(); "
         "print('mujoco' in sys.modules)"

@@ -13,17 +13,20 @@ import pytest
 from scipy.stats import binomtest
 
 from mjx_standup.learn import counts as M
+from mjx_standup.learn.run import ACTIONS, load_learned
 from mjx_standup.monitor import (
     COLUMNS,
+    Mode,
     MonitorConfig,
     MonitorError,
     Scenario,
+    Schedule,
     catalogue,
     monitor,
     parse_schedule,
     report,
 )
-from mjx_standup.monitor import loop as ML
+from mjx_standup.monitor.store import load_checkpoint
 from mjx_standup.sim.faults import FaultError
 
 CFG = MonitorConfig(iterations=2, episodes=4, max_steps=6, early_stop=False)
@@ -73,9 +76,9 @@ def test_iteration_zero_matches_storm_on_the_learned_model(monitored, learned_ru
     from mjx_standup.verify.storm import storm_reach
 
     out, result = monitored
-    learned = ML.load_learned(learned_run)
-    sigma = ML.initial_policy(learned, 10.0)
-    dtmc = build_dtmc(sigma, learned.counts, learned.special)
+    learned = load_learned(learned_run)
+    sigma = learned.policy(10.0)
+    dtmc = build_dtmc(sigma, learned.counts, learned.special, ACTIONS)
     row = result[SCENARIOS[0].slug]["rows"][0]
     for label, key in (("goal", "p_goal"), ("far", "p_far")):
         storm = storm_reach(dtmc, dtmc.mask(label))[dtmc.init]
@@ -88,9 +91,9 @@ def test_episodes_add_their_transitions_to_the_counts(monitored, learned_run):
     """After two iterations each scenario's counts hold the learned observations
     plus one per recorded step (no (s, a) reached K, so nothing was rescaled)."""
     out, result = monitored
-    learned = ML.load_learned(learned_run)
+    learned = load_learned(learned_run)
     shape = learned.q.shape
-    _, _, counts, _ = ML._load_checkpoint(
+    _, _, counts, _ = load_checkpoint(
         os.path.join(out, "checkpoint.npz"), len(SCENARIOS), shape
     )
     base = float(np.sum(learned.counts[3]))
@@ -185,10 +188,10 @@ def test_top_actions_weighs_the_policy_by_visits():
 
 
 def test_schedules_parse_and_bad_ones_name_the_problem():
-    assert parse_schedule("total") == ("total", (1e-6,))
-    assert parse_schedule("total:0.001") == ("total", (0.001,))
-    assert parse_schedule("paper") == ("delta", (0.2, 0.1, 0.05, 0.01))
-    assert parse_schedule("0.2,0.05") == ("delta", (0.2, 0.05))
+    assert parse_schedule("total") == Schedule(Mode.TOTAL, (1e-6,))
+    assert parse_schedule("total:0.001") == Schedule(Mode.TOTAL, (0.001,))
+    assert parse_schedule("paper") == Schedule(Mode.DELTA, (0.2, 0.1, 0.05, 0.01))
+    assert parse_schedule("0.2,0.05") == Schedule(Mode.DELTA, (0.2, 0.05))
     for bad in ("0", "1.5", "x", "total:0.1,0.2"):
         with pytest.raises(MonitorError, match="schedule"):
             parse_schedule(bad)

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from mjx_standup.verify.dtmc import (
-    NULL_ACTION,
-    RESET_ACTION,
+    ActionIds,
     SpecialStates,
     build_choice_model,
     build_dtmc,
@@ -16,6 +15,10 @@ from mjx_standup.verify.reach import reach
 from mjx_standup.verify.repair import optimal_bound, repair
 
 SPECIAL = SpecialStates(init=0, fallen=1, collided=2, far=3, goal=4)
+# A vocabulary like the robot's (verify/ has none of its own): 730 ids, 729
+# resets, 364 (the null action) is never σ's choice.
+NULL_ACTION, RESET_ACTION = 364, 729
+ACTS = ActionIds(n=730, reset=RESET_ACTION, never=(NULL_ACTION,))
 
 
 def row(dtmc, s):
@@ -26,14 +29,14 @@ def row(dtmc, s):
 def test_policy_from_q_softmax_argmax_and_untried():
     q = np.full((3, 730), 10.0)
     q[0, 5], q[0, 7], q[0, NULL_ACTION] = 20.0, 30.0, 99.0  # null is never chosen
-    soft = policy_from_q(q, tau=10.0)
+    soft = policy_from_q(q, tau=10.0, actions=ACTS)
     e = np.exp([2.0, 3.0])
     np.testing.assert_allclose(soft[0, [5, 7]], e / e.sum())
     assert soft[0].sum() == pytest.approx(1.0) and soft[0, NULL_ACTION] == 0
-    hard = policy_from_q(q, tau=0)
+    hard = policy_from_q(q, tau=0, actions=ACTS)
     assert hard[0, 7] == 1.0 and hard[0].sum() == 1.0
     assert soft[1, RESET_ACTION] == 1.0 and soft[1].sum() == 1.0  # untried
-    assert policy_from_q(q, terminal=[0])[0, RESET_ACTION] == 1.0
+    assert policy_from_q(q, terminal=[0], actions=ACTS)[0, RESET_ACTION] == 1.0
 
 
 def test_tried_from_counts_sees_actions_whose_q_is_back_at_ten():
@@ -44,12 +47,12 @@ def test_tried_from_counts_sees_actions_whose_q_is_back_at_ten():
     counts = (np.array([0, 1]), np.array([5, 9]), np.array([1, 2]), np.array([2, 1]))
     tried = tried_from_counts(counts, q.shape)
     assert tried.sum() == 2 and tried[1, 9] and tried[0, 5]
-    assert policy_from_q(q)[1, RESET_ACTION] == 1.0
-    by_counts = policy_from_q(q, tried=tried)
+    assert policy_from_q(q, actions=ACTS)[1, RESET_ACTION] == 1.0
+    by_counts = policy_from_q(q, tried=tried, actions=ACTS)
     assert by_counts[1, 9] == 1.0 and by_counts[0, 5] == 1.0
     assert by_counts[2, RESET_ACTION] == 1.0
     with pytest.raises(ValueError, match="shape"):
-        policy_from_q(q, tried=tried[:2])
+        policy_from_q(q, tried=tried[:2], actions=ACTS)
 
 
 def test_pseudo_counts_unobserved_actions_and_terminal_rows():
@@ -60,7 +63,7 @@ def test_pseudo_counts_unobserved_actions_and_terminal_rows():
     pol[0, 1], pol[0, 2] = 0.75, 0.25
     pol[5, RESET_ACTION] = 1.0
     pol[1:5, RESET_ACTION] = 1.0
-    d = build_dtmc(pol, counts, SPECIAL)
+    d = build_dtmc(pol, counts, SPECIAL, ACTS)
     u = np.floor(100 * np.exp(-3 / 50))
     assert u == 94
     r0 = row(d, 0)
@@ -83,7 +86,7 @@ def test_well_observed_pairs_have_no_unknown_mass():
     pol = np.zeros((5, 730))
     pol[0, 1] = 1.0
     pol[1:, RESET_ACTION] = 1.0
-    assert row(build_dtmc(pol, counts, SPECIAL), 0) == {1: 0.4, 4: 0.6}
+    assert row(build_dtmc(pol, counts, SPECIAL, ACTS), 0) == {1: 0.4, 4: 0.6}
 
 
 def two_action_model():
@@ -96,7 +99,7 @@ def two_action_model():
     )
     pol = np.zeros((5, 730))
     pol[0, 10] = pol[0, 20] = 0.5
-    return build_choice_model(pol, counts, SPECIAL)
+    return build_choice_model(pol, counts, SPECIAL, actions=ACTS)
 
 
 def test_delta_repair_on_a_known_example():
@@ -141,7 +144,7 @@ def random_choice_model(rng, n=40, max_actions=4):
             c_ += rng.integers(1, 200, size=succ.size).tolist()
     pol[n - 4 :, RESET_ACTION] = 1.0
     counts = tuple(np.array(v) for v in (s_, a_, t_, c_))
-    return build_choice_model(pol, counts, special)
+    return build_choice_model(pol, counts, special, actions=ACTS)
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -180,10 +183,10 @@ def test_non_finite_q_or_tau_is_refused_never_read_as_safe():
         q2 = q.copy()
         q2[0, 7] = bad
         with pytest.raises(ValueError, match="non-finite"):
-            policy_from_q(q2)
+            policy_from_q(q2, actions=ACTS)
     for tau in (np.nan, np.inf, -5.0):
         with pytest.raises(ValueError, match="tau"):
-            policy_from_q(q, tau=tau)
+            policy_from_q(q, tau=tau, actions=ACTS)
 
 
 def test_a_model_built_in_memory_is_checked_as_a_file_is():
@@ -194,7 +197,7 @@ def test_a_model_built_in_memory_is_checked_as_a_file_is():
     counts = (np.array([0, 1]), np.array([12, 40]), np.array([1, 5]), n)
     policy = np.zeros((6, 730))
     policy[0, 12] = policy[1, 40] = 1.0
-    model, w = build_choice_model(policy, counts, special)
+    model, w = build_choice_model(policy, counts, special, actions=ACTS)
     model.dtmc(w)  # a good one passes
     for broken in (np.where(w == w.max(), np.nan, w), w * 0.5):
         with pytest.raises(ValueError, match="sum to one|finite"):

@@ -178,8 +178,8 @@ def test_bad_arguments_are_clear():
 def test_paper_size_pipe_agrees_with_storm(self_loop):
     """The benchmark's DTMCs (17,618 states, ~422K transitions), every state."""
     pytest.importorskip("stormpy")
+    from benchmarks.pipe_dtmc import pipe_model
     from mjx_standup.verify.storm import storm_reach
-    from sweeps.pipe_dtmc import pipe_model
 
     model, w, _ = pipe_model(self_loop=self_loop)
     dtmc = model.dtmc(w)

@@ -61,6 +61,28 @@ class Counts:
             n_actions=n_actions,
         )
 
+    def table_arrays(self, prefix: str = "") -> dict:
+        """The whole table as plain arrays (for checkpoints), keys under `prefix`."""
+        return {
+            f"{prefix}key_sa": np.asarray(self.key_sa),
+            f"{prefix}key_next": np.asarray(self.key_next),
+            f"{prefix}n": np.asarray(self.n),
+            f"{prefix}size": np.int64(self.size),
+            f"{prefix}overflow": np.float64(self.overflow),
+        }
+
+    @classmethod
+    def from_table_arrays(cls, z, prefix: str = "", n_actions: int = 730) -> Counts:
+        """The table saved by `table_arrays`."""
+        return cls(
+            key_sa=jnp.asarray(z[f"{prefix}key_sa"]),
+            key_next=jnp.asarray(z[f"{prefix}key_next"]),
+            n=jnp.asarray(z[f"{prefix}n"]),
+            size=jnp.int32(z[f"{prefix}size"]),
+            overflow=jnp.float32(z[f"{prefix}overflow"]),
+            n_actions=n_actions,
+        )
+
     def arrays(self):
         """(s, a, s_next, n) NumPy arrays of the used rows: the learn/ format that
         verify.build_choice_model reads."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +44,28 @@ from mjx_standup.sim.scripted import SCRIPTED
 # Episode end codes, per robot.
 CAP, GOAL, FALLEN, COLLIDED, FAR, RESET = 0, 1, 2, 3, 4, 5
 END_NAMES = ("cap", "goal", "fallen", "collided", "far", "reset")
+
+
+class Episodes(NamedTuple):
+    """The record of B episodes, each field [T, B] (step t, robot b). Steps after
+    a robot's episode ended are padding with `valid` False."""
+
+    s: jax.Array  # int32 state id before the step
+    a: jax.Array  # int32 action taken
+    r: jax.Array  # float32 reward
+    s_next: jax.Array  # int32 state id after the step
+    done: jax.Array  # bool: the step ended the episode
+    valid: jax.Array  # bool: the robot's episode was still running
+    code: jax.Array  # int32 end code of the step (CAP: the episode goes on)
+
+    @classmethod
+    def empty(cls, steps: int, batch: int, xp=jnp) -> Episodes:
+        dtypes = (xp.int32, xp.int32, xp.float32, xp.int32, bool, bool, xp.int32)
+        return cls(*(xp.zeros((steps, batch), dt) for dt in dtypes))
+
+    def map(self, f) -> Episodes:
+        """Apply f to every field."""
+        return Episodes(*(f(x) for x in self))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,25 +219,13 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
             sid2 = map_states(table, grid, nxt.obs, nxt.outcome)
             code, r = _ending(a, sid2, table, rewards)
             done = code != CAP
-            row = (sid, a, r, sid2, done, alive, code)
-            rec = tuple(buf.at[t].set(x) for buf, x in zip(rec, row))
+            row = Episodes(sid, a, r, sid2, done, alive, code)
+            rec = Episodes(*(buf.at[t].set(x) for buf, x in zip(rec, row)))
             return nxt, sid2, alive & ~done, t + 1, rec
 
         # A while_loop rather than a scan: the batch stops as soon as every episode
         # has ended (under vmap, finished robots would otherwise still be simulated).
-        empty = tuple(
-            jnp.zeros((max_steps, local), dt)
-            for dt in (
-                jnp.int32,
-                jnp.int32,
-                jnp.float32,
-                jnp.int32,
-                bool,
-                bool,
-                jnp.int32,
-            )
-        )
-        carry = (state, sid, alive, jnp.int32(0), empty)
+        carry = (state, sid, alive, jnp.int32(0), Episodes.empty(max_steps, local))
         carry = jax.lax.while_loop(
             lambda c: (c[3] < max_steps) & jnp.any(c[2]), body, carry
         )
@@ -247,8 +258,8 @@ def play(
     sample_mode: int = 0,
     start_mode: int = 0,
 ):
-    """Transitions (s, a, r, s', done, valid, end code), each [T, B], of B robots:
-    keys [B], values [G, S, 730], group [B], params per robot (`per_robot`).
+    """The `Episodes` record ([T, B] per field) of B robots: keys [B], values
+    [G, S, 730], group [B], params per robot (`per_robot`).
 
     The robots run in chunks of `chunk_size(B)` rounded up to a multiple of the
     device count (every chunk padded to that size, so one compiled program serves
@@ -275,16 +286,18 @@ def play(
         out = fn(k, shared[0], g, *scalars, *shared[1:], p)
         parts.append(out)
     if len(parts) == 1 and size == batch:
-        rec = parts[0]
+        rec = Episodes(*parts[0])
     else:
-        rec = tuple(
-            jnp.concatenate([part[k] for part in parts], axis=1)[:, :batch]
-            for k in range(len(parts[0]))
+        rec = Episodes(
+            *(
+                jnp.concatenate([part[k] for part in parts], axis=1)[:, :batch]
+                for k in range(len(parts[0]))
+            )
         )
     if jax.process_count() > 1:
         # Several hosts: every host gets the whole batch's records once per batch
         # and updates its own (identical) Q and counts from them.
-        rec = tuple(jnp.asarray(shard.to_host(x)) for x in rec)
+        rec = rec.map(lambda x: jnp.asarray(shard.to_host(x)))
     return rec
 
 
@@ -324,8 +337,7 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     group = jnp.asarray(group, jnp.int32)
     sid = map_states(table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome))
     alive = np.ones(batch, bool)
-    dtypes = (np.int32, np.int32, np.float32, np.int32, bool, bool, np.int32)
-    rec = [np.zeros((max_steps, batch), dt) for dt in dtypes]
+    rec = Episodes.empty(max_steps, batch, xp=np)
     eps, mode = jnp.float32(epsilon), jnp.int32(sample_mode)
     for t in range(max_steps):
         if not alive.any():
@@ -338,20 +350,15 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
         )
         code_h = np.asarray(code)
         done = code_h != CAP
-        row = (
-            np.asarray(sid),
-            a_host,
-            np.asarray(r),
-            np.asarray(sid2),
-            done,
-            alive,
+        row = Episodes(
+            np.asarray(sid), a_host, np.asarray(r), np.asarray(sid2), done, alive,
             code_h,
-        )
+        )  # fmt: skip
         for buf, x in zip(rec, row):
             buf[t] = x
         sid = sid2
         alive = alive & ~done
-    return tuple(jnp.asarray(x) for x in rec)
+    return rec.map(jnp.asarray)
 
 
 # XLA:CPU (jaxlib 0.10.2) wedges running the float64 episode program on more
@@ -369,7 +376,7 @@ def chunk_size(batch: int) -> int:
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
-    """Transitions (s, a, r, s', done, valid, end code) of one batch, each [T, B]."""
+    """The `Episodes` record of one batch ([T, B] per field)."""
     params = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
     if start_mode is None:
         start_mode = 1 if cfg.prefix_starts else 0
@@ -388,9 +395,11 @@ def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=N
     )
 
 
-def episode_summary(rec) -> dict:
+def episode_summary(rec: Episodes) -> dict:
     """Per batch: outcome counts and mean return over the B episodes."""
-    _, _, r, _, done, valid, code = (np.asarray(x) for x in rec)
+    r, done, valid, code = (
+        np.asarray(x) for x in (rec.r, rec.done, rec.valid, rec.code)
+    )
     ret = (r * valid).sum(0)
     ended = (done & valid).any(0)
     last = np.where(
@@ -401,17 +410,16 @@ def episode_summary(rec) -> dict:
 
 
 @jax.jit
-def _apply(q, rec, alpha, gamma):
-    s, a, r, s2, done, valid, _ = (x.reshape(-1) for x in rec)
-    return qlearn.update(q, s, a, r, s2, done, alpha, gamma, valid=valid)
+def _apply(q, rec: Episodes, alpha, gamma):
+    e = rec.map(lambda x: x.reshape(-1))
+    return qlearn.update(q, e.s, e.a, e.r, e.s_next, e.done, alpha, gamma, e.valid)
 
 
 def learn_batch(env, cfg, key, q, counts: M.Counts, qp: qlearn.QParams, table, grid):
     """One batch: play, update Q, add counts, decay the schedule."""
     rec = play_batch(env, cfg, key, q, qp.epsilon, table, grid)
     q = _apply(q, rec, qp.alpha, qp.gamma)
-    s, a, _, s2, _, valid, _ = rec
-    counts = M.add(counts, s, a, s2, valid.astype(jnp.float32))
+    counts = M.add(counts, rec.s, rec.a, rec.s_next, rec.valid.astype(jnp.float32))
     return q, counts, qp.decayed(), episode_summary(rec)
 
 
@@ -419,12 +427,12 @@ def learn_batch(env, cfg, key, q, counts: M.Counts, qp: qlearn.QParams, table, g
 def _replay(q, rec, gamma, passes: int):
     """`passes` replays of recorded episodes with α = 1, each backwards in time
     (step T-1 first, the B robots of a step as one batched update)."""
-    s, a, r, s2, done, valid, _ = rec
-    steps = s.shape[0]
+    steps = rec.s.shape[0]
 
     def one(i, q):
         t = steps - 1 - (i % steps)
-        return qlearn.update(q, s[t], a[t], r[t], s2[t], done[t], 1.0, gamma, valid[t])
+        e = rec.map(lambda x: x[t])
+        return qlearn.update(q, e.s, e.a, e.r, e.s_next, e.done, 1.0, gamma, e.valid)
 
     return jax.lax.fori_loop(0, passes * steps, one, q)
 
@@ -440,5 +448,5 @@ def warm_start(env, cfg: LearnConfig, q, table, grid, key):
     14-step stand-up at their initial value)."""
     rec = play_batch(env, cfg, key, q, 0.0, table, grid, start_mode=2)
     q = _replay(q, rec, jnp.float32(cfg.gamma), cfg.warm_passes)
-    s, a, _, s2, _, valid, _ = (x.reshape(-1) for x in rec)
-    return q, (s, a, s2, valid)
+    e = rec.map(lambda x: x.reshape(-1))
+    return q, (e.s, e.a, e.s_next, e.valid)

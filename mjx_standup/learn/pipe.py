@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_standup import shard
+from mjx_standup import files, shard
 from mjx_standup.learn.mapper import Grid, StateTable, default_cells
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import task
@@ -70,25 +70,6 @@ class PipeConfig:
             raise ValueError("joint_noise_deg must be ≥ 0, friction_jitter in [0, 1)")
         if self.margin < 0:
             raise ValueError(f"margin must be ≥ 0, got {self.margin}")
-
-
-PRESETS = {
-    # A few minutes on the 2-core CPU, and the demo's: every prefix x the scripted
-    # actions and four others (14 x 14), one unperturbed repetition, so that the
-    # noise-free episodes of the tiny learn and monitor presets stay in the pipe.
-    "tiny": PipeConfig(
-        actions=tuple(sorted(set(SCRIPTED) | {12, 121, 394, 700})),
-        repetitions=1,
-        joint_noise_deg=0.0,
-        friction_jitter=0.0,
-    ),
-    # The demo's (`mjx-standup demo`, MuJoCo C on a CPU): every prefix x all 728
-    # actions, one unperturbed repetition, so that the noise-free learning and
-    # monitoring episodes stay in the pipe while exploring every action.
-    "demo": PipeConfig(repetitions=1, joint_noise_deg=0.0, friction_jitter=0.0),
-    # The paper's scale (for a GPU): every prefix x 728 actions x 10 repetitions.
-    "paper": PipeConfig(),
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,8 +253,6 @@ def _goal_observation(motion_cfg) -> np.ndarray:
 
 def save(pipe: Pipe, path) -> None:
     """states.npz (plain arrays, loaded with allow_pickle=False), atomically."""
-    import os
-
     t = pipe.table
     arrays = dict(
         vectors=np.asarray(t.vectors)[: int(t.n)],
@@ -285,15 +264,55 @@ def save(pipe: Pipe, path) -> None:
         cells=np.asarray(pipe.grid.cells),
         goal_vector=np.asarray(t.goal_vector),
     )
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, path)
+    files.save_npz(path, **arrays)
+
+
+STATE_FIELDS = ("vectors", "special", "init", "lo", "hi", "cells", "goal_vector")
 
 
 def load(path, capacity: int | None = None) -> tuple[StateTable, Grid, int]:
-    """(table, grid, init) from states.npz; `capacity` leaves room to grow."""
-    with np.load(path, allow_pickle=False) as z:
-        table = StateTable.build(z["vectors"], z["special"], z["goal_vector"], capacity)
-        grid = Grid(jnp.asarray(z["lo"]), jnp.asarray(z["hi"]), jnp.asarray(z["cells"]))
-        return table, grid, int(z["init"])
+    """(table, grid, init) from states.npz; `capacity` leaves room to grow.
+
+    The file is checked first (files.RunFileError naming it): every array present
+    with its shape, finite numbers, bounds lo < hi, whole cell counts ≥ 1, the four
+    special ids the last four rows, the initial id an ordinary row, no duplicate
+    state vectors."""
+    z = files.load_npz(path, required=STATE_FIELDS)
+    _check_states(path, z)
+    table = StateTable.build(z["vectors"], z["special"], z["goal_vector"], capacity)
+    grid = Grid(jnp.asarray(z["lo"]), jnp.asarray(z["hi"]), jnp.asarray(z["cells"]))
+    return table, grid, int(z["init"])
+
+
+def _check_states(path, z) -> None:
+    def bad(problem):
+        raise files.RunFileError(path, problem)
+
+    v = z["vectors"]
+    if v.ndim != 2 or v.shape[0] < 5 or v.dtype.kind != "f":
+        bad(f"vectors must be a float [S ≥ 5, D] array, got {v.dtype} {v.shape}")
+    n, d = v.shape
+    for name in ("lo", "hi", "cells", "goal_vector"):
+        if z[name].shape != (d,):
+            bad(f"{name} has shape {z[name].shape}, the vectors' dimension is {d}")
+    for name in ("vectors", "lo", "hi", "goal_vector"):
+        if z[name].dtype.kind not in "iuf" or not np.all(np.isfinite(z[name])):
+            bad(f"{name} must hold finite numbers")
+    if not np.all(z["lo"] < z["hi"]):
+        bad("every grid bound lo must be below its hi")
+    cells = z["cells"]
+    if (
+        cells.dtype.kind not in "iuf"
+        or not np.all(np.isfinite(cells))
+        or np.any(cells != np.round(cells))
+        or cells.min() < 1
+    ):
+        bad("cells must be whole numbers ≥ 1")
+    special, init = z["special"], z["init"]
+    if special.shape != (4,) or special.tolist() != list(range(n - 4, n)):
+        bad(f"special must be the last four ids {n - 4}..{n - 1}")
+    if init.shape != () or init.dtype.kind not in "iu" or not 0 <= int(init) < n - 4:
+        bad(f"init must be an ordinary state id in 0..{n - 5}")
+    ordinary = v[: n - 4]
+    if np.unique(ordinary, axis=0).shape[0] != ordinary.shape[0]:
+        bad("two states have the same vector")

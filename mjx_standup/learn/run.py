@@ -1,4 +1,4 @@
-"""Learning runs on disk: config, checkpoints, metrics, resume.
+"""Learning runs on disk: config, checkpoints, metrics, resume, and reading a run.
 
 A run directory holds `config.json` (the full LearnConfig, seed and versions),
 `states.npz` (from `mjx-standup statespace`), `q.npy` [S, 730], `counts.npz`
@@ -8,6 +8,9 @@ written to a temporary name and renamed. The resumable state is one file,
 `checkpoint.npz` (Q, the counts table, the batch index and the schedule), renamed
 into place last, so an interrupted run resumes from its last checkpoint and loses
 nothing already written; metrics lines after the checkpoint are dropped on resume.
+
+`load_learned` reads a finished run back (the state table, Q, the counts) for
+checking, repair and monitoring; `LearnedRun.policy` is σ from its Q.
 """
 
 from __future__ import annotations
@@ -21,20 +24,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_standup import files
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop, pipe, qlearn
+from mjx_standup.learn.mapper import Grid, StateTable
+from mjx_standup.sim import constants as C
 from mjx_standup.sim.env import StandupEnv
+from mjx_standup.verify.dtmc import (
+    ActionIds,
+    SpecialStates,
+    policy_from_q,
+    tried_from_counts,
+)
+
+# The robot's action vocabulary as verify/ reads it: 730 ids, 729 resets, σ never
+# picks the null action (364).
+ACTIONS = ActionIds(n=C.N_ACTIONS, reset=C.RESET_ACTION, never=(C.NULL_ACTION,))
 
 
 class RunError(ValueError):
     """A run directory that cannot be used as asked (one line for the CLI)."""
 
 
-def _atomic(path, write):
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-    os.replace(tmp, path)
+RESULT_FILES = ("q.npy", "counts.npz", "metrics.jsonl")
 
 
 def _config_dict(cfg: loop.LearnConfig) -> dict:
@@ -48,41 +60,64 @@ def config_from_dict(d: dict) -> loop.LearnConfig:
 
 
 def _save_checkpoint(run, batch, q, counts: M.Counts, qp: qlearn.QParams):
-    arrays = dict(
-        batch=np.int64(batch),
-        q=np.asarray(q),
-        key_sa=np.asarray(counts.key_sa),
-        key_next=np.asarray(counts.key_next),
-        n=np.asarray(counts.n),
-        size=np.int64(counts.size),
-        overflow=np.float64(counts.overflow),
-        alpha=np.float64(qp.alpha),
-        epsilon=np.float64(qp.epsilon),
+    q = np.asarray(q)
+    arrays = dict(batch=np.int64(batch), q=q)
+    arrays.update(counts.table_arrays())
+    arrays.update(alpha=np.float64(qp.alpha), epsilon=np.float64(qp.epsilon))
+    files.write_with(os.path.join(run, "q.npy"), lambda f: np.save(f, q))
+    files.save_counts(
+        os.path.join(run, "counts.npz"), counts.arrays(), float(counts.overflow)
     )
-    _atomic(os.path.join(run, "q.npy"), lambda f: np.save(f, arrays["q"]))
-    s, a, s2, n = counts.arrays()
-    _atomic(
-        os.path.join(run, "counts.npz"),
-        lambda f: np.savez(f, s=s, a=a, s_next=s2, n=n, overflow=arrays["overflow"]),
-    )
-    _atomic(os.path.join(run, "checkpoint.npz"), lambda f: np.savez(f, **arrays))
+    files.save_npz(os.path.join(run, "checkpoint.npz"), **arrays)
 
 
-def _load_checkpoint(run, cfg: loop.LearnConfig):
-    with np.load(os.path.join(run, "checkpoint.npz"), allow_pickle=False) as z:
-        counts = M.Counts(
-            key_sa=jnp.asarray(z["key_sa"]),
-            key_next=jnp.asarray(z["key_next"]),
-            n=jnp.asarray(z["n"]),
-            size=jnp.int32(z["size"]),
-            overflow=jnp.float32(z["overflow"]),
-        )
-        qp = dataclasses.replace(
-            cfg.q_params(),
-            alpha=jnp.float32(z["alpha"]),
-            epsilon=jnp.float32(z["epsilon"]),
-        )
-        return int(z["batch"]), jnp.asarray(z["q"]), counts, qp
+CHECKPOINT_FIELDS = ("batch", "q", "key_sa", "key_next", "n", "size", "overflow",
+                     "alpha", "epsilon")  # fmt: skip
+
+
+def _load_checkpoint(run, cfg: loop.LearnConfig, n_states: int):
+    path = os.path.join(run, "checkpoint.npz")
+    z = files.load_npz(path, required=CHECKPOINT_FIELDS)
+    _check_checkpoint(path, z, cfg, n_states)
+    counts = M.Counts.from_table_arrays(z)
+    qp = dataclasses.replace(
+        cfg.q_params(),
+        alpha=jnp.float32(z["alpha"]),
+        epsilon=jnp.float32(z["epsilon"]),
+    )
+    return int(z["batch"]), jnp.asarray(z["q"]), counts, qp
+
+
+def _check_checkpoint(path, z, cfg, n_states) -> None:
+    def bad(problem):
+        raise files.RunFileError(path, problem)
+
+    batch = z["batch"]
+    if batch.shape != () or batch.dtype.kind not in "iu":
+        bad("batch must be one whole number")
+    if not 0 <= int(batch) <= cfg.n_batches:
+        bad(f"batch {int(batch)} is not in 0..{cfg.n_batches} (the run's batches)")
+    q = z["q"]
+    if q.shape != (n_states, C.N_ACTIONS) or not np.all(np.isfinite(q)):
+        bad(f"q must be finite with shape ({n_states}, {C.N_ACTIONS}), got {q.shape}")
+    cap = cfg.counts_capacity
+    for name in ("key_sa", "key_next", "n"):
+        if z[name].shape != (cap,):
+            bad(f"{name} must have the run's counts capacity {cap}")
+    size = z["size"]
+    if size.shape != () or not 0 <= int(size) <= cap:
+        bad(f"size must be in 0..{cap}")
+    k = int(size)
+    sa, nxt, n = z["key_sa"][:k], z["key_next"][:k], z["n"][:k]
+    if k and not (
+        0 <= sa.min() and sa.max() < n_states * C.N_ACTIONS
+        and 0 <= nxt.min() and nxt.max() < n_states
+        and np.all(np.isfinite(n)) and n.min() >= 0
+    ):  # fmt: skip
+        bad("the counts table holds ids out of range or non-finite counts")
+    for name in ("alpha", "epsilon", "overflow"):
+        if z[name].shape != () or not np.isfinite(z[name]):
+            bad(f"{name} must be one finite number")
 
 
 def _trim_metrics(path, batches):
@@ -98,7 +133,7 @@ def _trim_metrics(path, batches):
                     lines.append(ln if ln.endswith("\n") else ln + "\n")
             except (ValueError, KeyError, TypeError):
                 continue
-    _atomic(path, lambda f: f.write("".join(lines).encode()))
+    files.write_text(path, "".join(lines))
 
 
 def learn(
@@ -109,9 +144,15 @@ def learn(
     progress=None,
     env: StandupEnv | None = None,
     stop_after: int | None = None,
+    expect: dict | None = None,
+    force: bool = False,
 ) -> dict:
     """Run (or resume) Q-learning in `run`; returns the final summary.
 
+    A resumed run continues with its saved config; `expect` ({field: value} of
+    LearnConfig) refuses to resume if the saved config differs in those fields.
+    A new run refuses a directory holding results of another (q.npy, counts.npz,
+    metrics.jsonl) unless `force`.
     `stop_after` ends after that many batches of this call (tests use it to
     simulate an interruption).
     """
@@ -125,24 +166,38 @@ def learn(
     if resume:
         if not os.path.exists(ckpt):
             raise RunError(f"nothing to resume: {ckpt} not found")
-        with open(cfg_path) as f:
-            saved = json.load(f)
-        cfg = config_from_dict(saved["learn"])
+        try:
+            with open(cfg_path) as f:
+                cfg = config_from_dict(json.load(f)["learn"])
+            cfg.validate()
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise RunError(f"{cfg_path}: not a learning run's config ({e})") from None
+        for name, value in (expect or {}).items():
+            if getattr(cfg, name) != value:
+                raise RunError(
+                    f"{run} was started with {name} = {getattr(cfg, name)!r}; "
+                    f"--resume continues it as it was (drop the option, or use a "
+                    "new --out)"
+                )
     elif os.path.exists(ckpt):
         raise RunError(f"{run} already holds a learning run (use --resume)")
+    else:
+        results = [n for n in RESULT_FILES if os.path.lexists(os.path.join(run, n))]
+        if results and not force:
+            raise RunError(
+                f"{run} holds results of an earlier run ({', '.join(results)}); "
+                "use --force to replace them, or a new --out"
+            )
     table, grid, init = pipe.load(states)
     if env is None:
         from mjx_standup.sim.cpu_batch import make_env
 
         env = make_env()
     if resume:
-        done, q, counts, qp = _load_checkpoint(run, cfg)
+        done, q, counts, qp = _load_checkpoint(run, cfg, int(table.n))
         _trim_metrics(metrics, done)
     else:
-        meta = {}
-        if os.path.exists(cfg_path):
-            with open(cfg_path) as f:
-                meta = json.load(f)
+        meta = files.load_json(cfg_path) if os.path.exists(cfg_path) else {}
         meta.update(
             learn=_config_dict(cfg),
             learn_versions=dict(jax=jax.__version__),
@@ -150,7 +205,7 @@ def learn(
             learn_backend=env.backend,
             learn_motion=env.motion.to_dict(),
         )
-        _atomic(cfg_path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
+        files.write_text(cfg_path, json.dumps(meta, indent=1))
         q = qlearn.init(int(table.n))
         key = jax.random.PRNGKey(cfg.seed)
         q, (s, a, s2, valid) = loop.warm_start(
@@ -196,3 +251,64 @@ def learn(
         if progress is not None:
             progress(done, total, line)
     return dict(batches=done, total=total, last=last, init=init)
+
+
+@dataclasses.dataclass
+class LearnedRun:
+    """What a learning run provides: the state table, Q and counts."""
+
+    table: StateTable
+    grid: Grid
+    special: SpecialStates
+    q: np.ndarray
+    counts: tuple  # (s, a, s_next, n)
+
+    def policy(self, tau: float) -> np.ndarray:
+        """σ [S, 730] from Q by the reference's softmax (τ = 0: argmax) over the
+        actions the counts show were tried; terminal states and states with no
+        tried action take the reset action."""
+        sp = self.special
+        return policy_from_q(
+            self.q,
+            tau=tau,
+            actions=ACTIONS,
+            terminal=[sp.fallen, sp.collided, sp.far, sp.goal],
+            tried=tried_from_counts(self.counts, self.q.shape),
+        )
+
+    def visits(self) -> np.ndarray:
+        """Observations per state [S] in the counts."""
+        return np.bincount(
+            self.counts[0].astype(np.int64),
+            weights=self.counts[3],
+            minlength=self.q.shape[0],
+        )
+
+
+def load_learned(run: str) -> LearnedRun:
+    """Read the state table, Q and counts of a learning run directory."""
+    paths = {n: os.path.join(run, n) for n in ("states.npz", "q.npy", "counts.npz")}
+    for path in paths.values():
+        if not os.path.exists(path):
+            raise RunError(
+                f"{path} not found (a run needs `mjx-standup statespace` and `learn`)"
+            )
+    table, grid, init = pipe.load(paths["states.npz"])
+    f, c, far, g = (
+        int(table.fallen),
+        int(table.collided),
+        int(table.far),
+        int(table.goal),
+    )
+    q = files.load_npy(paths["q.npy"])
+    n = int(table.n)
+    if q.shape != (n, C.N_ACTIONS) or q.dtype.kind != "f":
+        raise files.RunFileError(
+            paths["q.npy"],
+            f"Q has shape {q.shape}, the run's {n} states x {C.N_ACTIONS} actions "
+            "need a float array of that shape",
+        )
+    counts = files.read_counts(
+        files.load_npz(paths["counts.npz"]), n, C.N_ACTIONS, source=paths["counts.npz"]
+    )
+    return LearnedRun(table, grid, SpecialStates(init, f, c, far, g), q, counts)

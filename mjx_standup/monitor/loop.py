@@ -1,7 +1,6 @@
 """Runtime monitoring under faults (paper §III-E), for one scenario or a whole sweep.
 
-A *scenario* is a fault, a repair schedule, a seed and a number of episodes per
-iteration. Every iteration, for each scenario still running:
+Every iteration, for each scenario still running (`monitor.config.Scenario`):
 
 1. build the learned model from the current policy σ and counts M
    (`verify.build_choice_model`) and check it: P(F goal), P(F fallen),
@@ -18,206 +17,50 @@ iteration. Every iteration, for each scenario still running:
 Iteration 0 takes σ from the learned Q (softmax, τ = 10, over the actions the
 counts show were tried); later iterations start from the last repaired σ.
 
-A scenario stops with a reason: `bound` when the policy it ran already met λ on
-the evidence it produced (total ≤ λ before repair), `converged` when repair
-gained less than ε (total − total_af < ε, from the second iteration on), or
-`iterations`. A stopped scenario's robots keep their place in the batch (so the
-compiled program never changes) but are no longer recorded.
+A scenario stops with a reason (`config.Stop`): `bound` when the policy it ran
+already met λ on the evidence it produced (total ≤ λ before repair), `converged`
+when repair gained less than ε (total − total_af < ε, from the second iteration
+on), or `iterations`. A stopped scenario's robots keep their place in the batch (so
+the compiled program never changes) but are no longer recorded.
 
-On disk (`out`): `config.json` (config, scenarios, source run, versions),
-per scenario `<slug>/iterations.csv` and `<slug>/iterations.jsonl` (one row per
-iteration, appended as it finishes) and one `checkpoint.npz` for all scenarios
-(σ and counts, renamed into place after the rows are written). A resumed run
-trims rows past the checkpoint and replays the rest exactly: robot j of a
-scenario in iteration i uses the key fold_in(fold_in(key(seed), i), j).
+Files (`monitor.store`): a resumed run trims rows past the checkpoint and replays
+the rest exactly: robot j of a scenario in iteration i uses the key
+fold_in(fold_in(key(seed), i), j).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
-import json
 import math
 import os
-import re
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_standup import files
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop as L
-from mjx_standup.learn import pipe
-from mjx_standup.monitor import catalogue
+from mjx_standup.learn.run import ACTIONS, LearnedRun, RunError, load_learned
+from mjx_standup.monitor import catalogue, store
+from mjx_standup.monitor.config import (
+    MonitorConfig,
+    MonitorError,
+    Scenario,
+    Schedule,
+    Stop,
+    parse_schedule,
+)
+from mjx_standup.monitor.store import OUTCOMES, Row, ScenarioFiles
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
-from mjx_standup.verify.dtmc import (
-    RESET_ACTION,
-    UNSAFE_LABELS,
-    SpecialStates,
-    build_choice_model,
-    policy_from_q,
-    tried_from_counts,
-)
+from mjx_standup.verify.dtmc import UNSAFE_LABELS, build_choice_model
 from mjx_standup.verify.reach import reach_labels
-from mjx_standup.verify.repair import PAPER_DELTAS, TOTAL_DELTA, repair
-
-OUTCOMES = ("goal", "fallen", "collided", "far")
-COLUMNS = (
-    "iteration",
-    "goal",
-    "fallen",
-    "collided",
-    "far",
-    "total",
-    "total_af",
-    "p_goal",
-    "p_fallen",
-    "p_collided",
-    "p_far",
-    "p_fallen_af",
-    "p_collided_af",
-    "p_far_af",
-    "bound_reached",
-    "seconds",
-    # Beyond the paper's columns: episodes that hit the step cap, or reached a
-    # state with no tried action (σ: reset), and the repaired goal reading.
-    "cap",
-    "reset",
-    "p_goal_af",
-    "repair_sweeps",
-)
-STOP_REASONS = ("running", "bound", "converged", "iterations")
+from mjx_standup.verify.repair import repair
 
 
-class MonitorError(ValueError):
-    """A monitoring run that cannot be done as asked (one line for the CLI)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class MonitorConfig:
-    iterations: int = 10
-    episodes: int = 50  # per iteration and scenario (a scenario may override)
-    max_steps: int = 30
-    tau: float = 10.0  # softmax temperature of σ from Q
-    bound: float = 1e-3  # λ
-    improve_eps: float = 1e-6  # ε
-    joint_noise_deg: float = 2.0  # initial joint noise of every episode
-    rescale_k: float = M.RESCALE_K
-    precision: float = 1e-6  # certified error of every check
-    early_stop: bool = True
-
-    def validate(self) -> None:
-        for name in ("iterations", "episodes", "max_steps"):
-            if getattr(self, name) < 1:
-                raise MonitorError(f"{name} must be ≥ 1, got {getattr(self, name)}")
-        if not 0 <= self.bound <= 1:
-            raise MonitorError(f"the bound λ must be in [0, 1], got {self.bound}")
-        if not 0 < self.improve_eps < 1 or not 0 < self.precision < 1:
-            raise MonitorError("ε and the precision must be in (0, 1)")
-        for name in ("tau", "joint_noise_deg", "rescale_k"):
-            if not math.isfinite(getattr(self, name)):
-                raise MonitorError(
-                    f"{name} must be a finite number, got {getattr(self, name)}"
-                )
-        if self.tau < 0 or self.joint_noise_deg < 0 or self.rescale_k <= 0:
-            raise MonitorError("need τ ≥ 0, joint noise ≥ 0 and K > 0")
-
-
-def parse_schedule(text: str) -> tuple[str, tuple[float, ...]]:
-    """`total` (δ = 1e-6), `total:<δ>`, or a δ list such as `0.2,0.1,0.05,0.01`."""
-    t = text.strip()
-    if t in ("total", ""):
-        return "total", (TOTAL_DELTA,)
-    if t == "paper":
-        return "delta", PAPER_DELTAS
-    mode, values = ("total", t[6:]) if t.startswith("total:") else ("delta", t)
-    try:
-        deltas = tuple(float(v) for v in values.split(",") if v.strip())
-    except ValueError:
-        deltas = ()
-    if not deltas or any(not 0 < d < 1 for d in deltas):
-        raise MonitorError(
-            f"bad repair schedule {text!r}: use 'total', 'total:<δ>', 'paper' or "
-            "δ values in (0, 1) such as 0.2,0.1,0.05,0.01"
-        )
-    if mode == "total" and len(deltas) != 1:
-        raise MonitorError(f"bad repair schedule {text!r}: 'total' takes one δ")
-    return mode, deltas
-
-
-@dataclasses.dataclass(frozen=True)
-class Scenario:
-    fault: str  # a catalogue name or fault grammar
-    schedule: str = "total"
-    seed: int = 0
-    episodes: int | None = None  # None: MonitorConfig.episodes
-
-    @property
-    def slug(self) -> str:
-        f = re.sub(r"[^A-Za-z0-9._-]+", "-", self.fault).strip("-")
-        s = re.sub(r"[^A-Za-z0-9._-]+", "-", self.schedule).strip("-")
-        return f"{f}__{s}__seed{self.seed}"
-
-
-@dataclasses.dataclass
-class _Learned:
-    """What a learning run provides: the state table, Q and counts."""
-
-    table: object
-    grid: object
-    special: SpecialStates
-    q: np.ndarray
-    counts: tuple
-
-
-def load_learned(run: str) -> _Learned:
-    files = {n: os.path.join(run, n) for n in ("states.npz", "q.npy", "counts.npz")}
-    for path in files.values():
-        if not os.path.exists(path):
-            raise MonitorError(
-                f"{path} not found (a run needs `mjx-standup statespace` and `learn`)"
-            )
-    table, grid, init = pipe.load(files["states.npz"])
-    f, c, far, g = (
-        int(table.fallen),
-        int(table.collided),
-        int(table.far),
-        int(table.goal),
-    )
-    q = np.load(files["q.npy"], allow_pickle=False)
-    with np.load(files["counts.npz"], allow_pickle=False) as z:
-        counts = tuple(np.asarray(z[k]) for k in ("s", "a", "s_next", "n"))
-    if q.shape[0] != int(table.n):
-        raise MonitorError(
-            f"{files['q.npy']} has {q.shape[0]} states, the table {int(table.n)}"
-        )
-    return _Learned(table, grid, SpecialStates(init, f, c, far, g), q, counts)
-
-
-def initial_policy(learned: _Learned, tau: float) -> np.ndarray:
-    sp = learned.special
-    return policy_from_q(
-        learned.q,
-        tau=tau,
-        terminal=[sp.fallen, sp.collided, sp.far, sp.goal],
-        tried=tried_from_counts(learned.counts, learned.q.shape),
-    )
-
-
-def _counts_table(arrays, capacity: int) -> M.Counts:
-    s, a, s2, n = arrays
-    return M.add(M.Counts.empty(capacity), s, a, s2, np.asarray(n, np.float32))
-
-
-def _capacity(n_rows: int, extra: int) -> int:
-    need = max(1024, 2 * (n_rows + extra))
-    return 1 << math.ceil(math.log2(need))
-
-
-def _readings(model, weights, precision):
+def readings(model, weights, precision):
     """({label: P(F label) at init}, the ReachResult of `total`)."""
     res = reach_labels(
         model.dtmc(weights),
@@ -228,119 +71,9 @@ def _readings(model, weights, precision):
     return {k: float(v.at(model.init)) for k, v in res.items()}, res["total"]
 
 
-def write_text(path: str, text: str) -> None:
-    """Write a text file atomically (a temporary name, then a rename)."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-class _Writer:
-    """Per-scenario CSV and JSONL files, appended row by row."""
-
-    def __init__(self, out: str, sc: Scenario):
-        self.dir = os.path.join(out, sc.slug)
-        os.makedirs(self.dir, exist_ok=True)
-        self.csv = os.path.join(self.dir, "iterations.csv")
-        self.jsonl = os.path.join(self.dir, "iterations.jsonl")
-
-    def trim(self, rows: int) -> None:
-        """Keep the header and the first `rows` complete rows of both files."""
-        for path, header in ((self.csv, True), (self.jsonl, False)):
-            if not os.path.exists(path):
-                continue
-            with open(path) as f:
-                lines = [ln for ln in f if ln.endswith("\n")]
-            write_text(path, "".join(lines[: rows + (1 if header else 0)]))
-
-    def append(self, row: dict, extra: dict) -> None:
-        new = not os.path.exists(self.csv)
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-        if new:
-            w.writeheader()
-        w.writerow({k: _cell(row[k]) for k in COLUMNS})
-        with open(self.csv, "a") as f:
-            f.write(buf.getvalue())
-        with open(self.jsonl, "a") as f:
-            f.write(json.dumps({**row, **extra}) + "\n")
-
-
-def _cell(v):
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, float):
-        return repr(float(v))
-    return v
-
-
-def read_rows(path: str) -> list[dict]:
-    """The rows of an iterations.csv, numbers parsed."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-
-    def number(v: str):
-        try:
-            return int(v)
-        except ValueError:
-            return float(v)
-
-    return [{k: number(v) for k, v in r.items()} for r in rows]
-
-
-def _versions() -> dict:
-    import mujoco
-
-    return dict(jax=jax.__version__, mujoco=mujoco.__version__, numpy=np.__version__)
-
-
-def _config_json(cfg, scenarios, run, specs, top) -> dict:
-    return dict(
-        monitor=dataclasses.asdict(cfg),
-        scenarios=[
-            dataclasses.asdict(s) | dict(slug=s.slug, spec=specs[i])
-            for i, s in enumerate(scenarios)
-        ],
-        run=os.path.abspath(run),
-        top_actions=top,
-    )
-
-
-def _save_checkpoint(path, iteration, policies, counts, reasons):
-    arrays = dict(iteration=np.int64(iteration), reasons=np.asarray(reasons, np.int64))
-    for g, (pol, cnt) in enumerate(zip(policies, counts)):
-        st, ac = np.nonzero(pol)
-        arrays[f"g{g}_state"] = st.astype(np.int32)
-        arrays[f"g{g}_action"] = ac.astype(np.int32)
-        arrays[f"g{g}_prob"] = pol[st, ac]
-        arrays[f"g{g}_key_sa"] = np.asarray(cnt.key_sa)
-        arrays[f"g{g}_key_next"] = np.asarray(cnt.key_next)
-        arrays[f"g{g}_n"] = np.asarray(cnt.n)
-        arrays[f"g{g}_size"] = np.int64(cnt.size)
-        arrays[f"g{g}_overflow"] = np.float64(cnt.overflow)
-    tmp = f"{path}.tmp{os.getpid()}.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def _load_checkpoint(path, n_scen, shape):
-    with np.load(path, allow_pickle=False) as z:
-        policies, counts = [], []
-        for g in range(n_scen):
-            pol = np.zeros(shape)
-            pol[z[f"g{g}_state"], z[f"g{g}_action"]] = z[f"g{g}_prob"]
-            policies.append(pol)
-            counts.append(
-                M.Counts(
-                    key_sa=jnp.asarray(z[f"g{g}_key_sa"]),
-                    key_next=jnp.asarray(z[f"g{g}_key_next"]),
-                    n=jnp.asarray(z[f"g{g}_n"]),
-                    size=jnp.int32(z[f"g{g}_size"]),
-                    overflow=jnp.float32(z[f"g{g}_overflow"]),
-                )
-            )
-        return int(z["iteration"]), policies, counts, [int(r) for r in z["reasons"]]
+def _capacity(n_rows: int, extra: int) -> int:
+    need = max(1024, 2 * (n_rows + extra))
+    return 1 << math.ceil(math.log2(need))
 
 
 def _robot_keys(scenarios, episodes, iteration):
@@ -351,218 +84,284 @@ def _robot_keys(scenarios, episodes, iteration):
     return jnp.concatenate(keys)
 
 
+@dataclasses.dataclass
+class _State:
+    """What changes from one iteration to the next, per scenario."""
+
+    done: int  # iterations finished
+    policies: list[np.ndarray]  # σ [S, 730]
+    counts: list[M.Counts]
+    reasons: list[int]  # Stop values
+
+
+@dataclasses.dataclass
+class _Checked:
+    """One scenario's check, repair and re-check in one iteration."""
+
+    row: Row
+    repaired: np.ndarray  # σ [S, 730] to play
+    extra: dict  # for iterations.jsonl
+
+
+class _Monitor:
+    """The monitoring of a list of scenarios on one learned run (see the module)."""
+
+    def __init__(self, run, out, scenarios, cfg, env):
+        cfg.validate()
+        if not scenarios:
+            raise MonitorError("no scenarios to run")
+        slugs = [s.slug for s in scenarios]
+        if len(set(slugs)) != len(slugs):
+            raise MonitorError(
+                "two scenarios are the same (fault, schedule, seed and episodes)"
+            )
+        self.schedules: list[Schedule] = [parse_schedule(s.schedule) for s in scenarios]
+        try:
+            self.learned: LearnedRun = load_learned(run)
+            self.sigma0 = self.learned.policy(cfg.tau)
+        except (RunError, ValueError) as e:
+            raise MonitorError(f"{run}: {e}" if run not in str(e) else str(e)) from None
+        self.top = catalogue.top_actions(
+            self.sigma0, self.learned.visits(), catalogue.MAX_TOP
+        )
+        try:
+            resolved = [catalogue.resolve(s.fault, self.top) for s in scenarios]
+        except FaultError as e:
+            raise MonitorError(str(e)) from None
+        self.run, self.out, self.cfg = run, out, cfg
+        self.scenarios = scenarios
+        self.specs = [r[0] for r in resolved]
+        self.episodes = [s.episodes or cfg.episodes for s in scenarios]
+        if env is None:
+            from mjx_standup.sim.cpu_batch import make_env
+
+            env = make_env()
+        self.env = env
+        self.group = np.repeat(np.arange(len(scenarios)), self.episodes)
+        faults = jax.tree_util.tree_map(
+            lambda *x: jnp.stack(x), *[r[1] for r in resolved]
+        )
+        n = self.group.size
+        self.params = EnvParams(
+            fault=jax.tree_util.tree_map(lambda x: x[jnp.asarray(self.group)], faults),
+            joint_noise=jnp.full(n, math.radians(cfg.joint_noise_deg), jnp.float32),
+            friction_scale=jnp.ones(n, jnp.float32),
+        )
+        self.meta = store.config_json(cfg, scenarios, run, self.specs, self.top)
+        self.cfg_path = os.path.join(out, "config.json")
+        self.ckpt = os.path.join(out, "checkpoint.npz")
+
+    # -- start or resume
+
+    def start(self, resume: bool, force: bool = False) -> _State:
+        try:
+            files.check_writable(self.out)
+        except files.RunFileError as e:
+            raise MonitorError(str(e)) from None
+        self.files = [ScenarioFiles(self.out, s) for s in self.scenarios]
+        if resume:
+            return self._resume()
+        if os.path.exists(self.ckpt):
+            raise MonitorError(
+                f"{self.out} already holds a monitoring run (use --resume)"
+            )
+        earlier = [f.csv for f in self.files if os.path.lexists(f.csv)]
+        if earlier and not force:
+            raise MonitorError(
+                f"{earlier[0]} exists (results of an earlier run); use --force to "
+                "replace them, or another --out"
+            )
+        meta = dict(
+            self.meta,
+            versions=store.versions(),
+            device=self.env_device(),
+            backend=self.env.backend,
+            motion=self.env.motion.to_dict(),
+        )
+        files.write_json(self.cfg_path, meta)
+        for f in self.files:
+            f.clear()
+        extra = self.cfg.iterations * sum(self.episodes) * self.cfg.max_steps
+        cap = _capacity(self.learned.counts[0].size, extra)
+        s, a, s2, n = self.learned.counts
+        base = M.add(M.Counts.empty(cap), s, a, s2, np.asarray(n, np.float32))
+        k = len(self.scenarios)
+        return _State(0, [self.sigma0] * k, [base] * k, [int(Stop.RUNNING)] * k)
+
+    def env_device(self) -> str:
+        if self.env.backend == "mujoco":
+            return f"MuJoCo C, {os.cpu_count()} threads"
+        return str(jax.devices()[0])
+
+    def _resume(self) -> _State:
+        if not os.path.exists(self.ckpt):
+            raise MonitorError(f"nothing to resume: {self.ckpt} not found")
+        store.check_same_run(self.cfg_path, self.meta, self.out)
+        done, policies, counts, reasons = store.load_checkpoint(
+            self.ckpt, len(self.scenarios), self.learned.q.shape
+        )
+        for f in self.files:
+            f.trim(done)
+        return _State(done, policies, counts, reasons)
+
+    # -- one iteration, step by step
+
+    def check_and_repair(self, g: int, it: int, policy: np.ndarray, counts) -> _Checked:
+        """Check σ on the scenario's model, repair it, check the repaired σ."""
+        cfg, ts = self.cfg, time.perf_counter()
+        model, w = build_choice_model(
+            policy, counts.arrays(), self.learned.special, actions=ACTIONS
+        )
+        before, total = readings(model, w, cfg.precision)
+        schedule = self.schedules[g]
+        rep = repair(
+            model,
+            w,
+            bound=cfg.bound,
+            deltas=schedule.deltas,
+            improve_eps=cfg.improve_eps,
+            mode=schedule.mode.value,
+        )
+        after, total_af = readings(model, rep.weights, cfg.precision)
+        row = Row(
+            iteration=it,
+            total=before["total"],
+            total_af=after["total"],
+            **{f"p_{k}": before[k] for k in OUTCOMES},
+            **{f"p_{k}_af": after[k] for k in OUTCOMES},
+            bound_reached=bool(after["total"] + total_af.bound <= cfg.bound),
+            repair_sweeps=rep.sweeps,
+        )
+        extra = dict(
+            repair_reason=rep.reason,
+            total_bound=total.bound,
+            total_af_bound=total_af.bound,
+            states=model.n_states,
+            choices=model.n_choices,
+            check_repair_seconds=time.perf_counter() - ts,
+        )
+        return _Checked(row, model.dense_policy(rep.weights, ACTIONS.n), extra)
+
+    def play(self, it: int, policies: list[np.ndarray]) -> L.Episodes:
+        """Every scenario's episodes of iteration `it`, one batch."""
+        values = jnp.stack([jnp.asarray(p, jnp.float32) for p in policies])
+        return L.play(
+            self.env,
+            _robot_keys(self.scenarios, self.episodes, it),
+            values,
+            self.group,
+            self.params,
+            self.learned.table,
+            self.learned.grid,
+            max_steps=self.cfg.max_steps,
+            sample_mode=1,
+            start_mode=0,
+        )
+
+    def stop_reason(self, it: int, row: Row) -> Stop:
+        cfg = self.cfg
+        if cfg.early_stop and row.total <= cfg.bound:
+            return Stop.BOUND
+        if cfg.early_stop and it >= 1 and row.total - row.total_af < cfg.improve_eps:
+            return Stop.CONVERGED
+        if it + 1 >= cfg.iterations:
+            return Stop.ITERATIONS
+        return Stop.RUNNING
+
+    def iteration(self, st: _State, status, progress) -> None:
+        it, cfg, n = st.done, self.cfg, len(self.scenarios)
+        t0 = time.perf_counter()
+        checked: dict[int, _Checked] = {}
+        for g, sc in enumerate(self.scenarios):
+            if st.reasons[g]:
+                continue
+            if status is not None:
+                status(
+                    f"iteration {it + 1}/{cfg.iterations}: check and repair "
+                    f"{g + 1}/{n} ({sc.fault})"
+                )
+            checked[g] = self.check_and_repair(g, it, st.policies[g], st.counts[g])
+        if status is not None:
+            status(f"iteration {it + 1}/{cfg.iterations}: {self.group.size} episodes")
+        playing = [checked[g].repaired if g in checked else p for g, p in
+                   enumerate(st.policies)]  # fmt: skip
+        rec = self.play(it, playing)
+        observed = np.asarray(rec.valid) & (np.asarray(rec.a) != ACTIONS.reset)
+        rec_np = rec.map(np.asarray)
+        seconds = time.perf_counter() - t0
+        for g, c in checked.items():
+            cols = self.group == g
+            summary = L.episode_summary(rec_np.map(lambda x, c=cols: x[:, c]))
+            weight = jnp.asarray(observed & cols[None, :], jnp.float32)
+            st.counts[g] = M.rescale(
+                M.add(st.counts[g], rec.s, rec.a, rec.s_next, weight), cfg.rescale_k
+            )
+            st.policies[g] = c.repaired
+            out = summary["outcomes"]
+            row = dataclasses.replace(
+                c.row,
+                **{k: out[k] for k in OUTCOMES},
+                cap=out["cap"],
+                reset=out["reset"],
+                seconds=seconds,
+            )
+            reason = self.stop_reason(it, row)
+            c.extra.update(
+                scenario=self.scenarios[g].slug,
+                spec=self.specs[g],
+                episodes=self.episodes[g],
+                stop=reason.label if reason else None,
+                counts_rows=int(st.counts[g].size),
+                counts_overflow=float(st.counts[g].overflow),
+            )
+            self.files[g].append(row, c.extra)
+            st.reasons[g] = int(reason)
+            if progress is not None:
+                progress(it, self.scenarios[g], row, reason.label if reason else None)
+        st.done += 1
+        store.save_checkpoint(self.ckpt, st.done, st.policies, st.counts, st.reasons)
+
+    def results(self, st: _State) -> dict:
+        return {
+            s.slug: dict(
+                rows=store.read_rows(f.csv) if os.path.exists(f.csv) else [],
+                reason=Stop(st.reasons[g]).label,
+                spec=self.specs[g],
+                dir=f.dir,
+            )
+            for g, (s, f) in enumerate(zip(self.scenarios, self.files))
+        }
+
+
 def monitor(
     run: str,
     out: str,
     scenarios: list[Scenario],
-    cfg: MonitorConfig = MonitorConfig(),
+    cfg: MonitorConfig | None = None,
     *,
     resume: bool = False,
     progress=None,
     status=None,
     env: StandupEnv | None = None,
     stop_after: int | None = None,
+    force: bool = False,
 ) -> dict:
     """Monitor every scenario on the learned `run`, writing into `out`.
 
     `progress(iteration, scenario, row, reason)` is called after each scenario's
-    row, `status(text)` when a phase of an iteration starts. `stop_after` ends
-    after that many iterations of this call (tests use it to simulate an
-    interruption). Returns {slug: {"rows": [...], "reason": ...}}.
+    row (a `store.Row`), `status(text)` when a phase of an iteration starts.
+    `stop_after` ends after that many iterations of this call (tests use it to
+    simulate an interruption). A new run refuses to replace the rows of an
+    earlier one in `out` unless `force`. Returns {slug: {"rows": [...], "reason":
+    ...}}.
     """
-    cfg.validate()
-    if not scenarios:
-        raise MonitorError("no scenarios to run")
-    slugs = [s.slug for s in scenarios]
-    if len(set(slugs)) != len(slugs):
-        raise MonitorError("two scenarios are the same (fault, schedule and seed)")
-    schedules = [parse_schedule(s.schedule) for s in scenarios]
-    learned = load_learned(run)
-    try:
-        sigma0 = initial_policy(learned, cfg.tau)
-    except ValueError as e:
-        raise MonitorError(f"{run}: {e}") from None
-    visits = np.bincount(
-        learned.counts[0].astype(np.int64),
-        weights=learned.counts[3],
-        minlength=learned.q.shape[0],
-    )
-    top = catalogue.top_actions(sigma0, visits, catalogue.MAX_TOP)
-    try:
-        resolved = [catalogue.resolve(s.fault, top) for s in scenarios]
-    except FaultError as e:
-        raise MonitorError(str(e)) from None
-    specs = [r[0] for r in resolved]
-    episodes = [s.episodes or cfg.episodes for s in scenarios]
-    meta = _config_json(cfg, scenarios, run, specs, top)
-    if env is None:
-        from mjx_standup.sim.cpu_batch import make_env
-
-        env = make_env()
-    os.makedirs(out, exist_ok=True)
-    cfg_path = os.path.join(out, "config.json")
-    ckpt = os.path.join(out, "checkpoint.npz")
-    writers = [_Writer(out, s) for s in scenarios]
-    shape = learned.q.shape
-    if resume:
-        if not os.path.exists(ckpt):
-            raise MonitorError(f"nothing to resume: {ckpt} not found")
-        with open(cfg_path) as f:
-            saved = json.load(f)
-        if {k: saved[k] for k in ("monitor", "scenarios", "run")} != {
-            k: meta[k] for k in ("monitor", "scenarios", "run")
-        }:
-            raise MonitorError(
-                f"{out} holds a monitoring run with other settings; resume it with "
-                "the same options, or choose another --out"
-            )
-        done, policies, counts, reasons = _load_checkpoint(ckpt, len(scenarios), shape)
-        for w in writers:
-            w.trim(done)
-    else:
-        if os.path.exists(ckpt):
-            raise MonitorError(f"{out} already holds a monitoring run (use --resume)")
-        meta["versions"] = _versions()
-        meta["device"] = str(jax.devices()[0])
-        meta["backend"] = env.backend
-        meta["motion"] = env.motion.to_dict()
-        write_text(cfg_path, json.dumps(meta, indent=1))
-        for w in writers:
-            w.trim(0)
-            for p in (w.csv, w.jsonl):
-                if os.path.exists(p):
-                    os.remove(p)
-        extra = cfg.iterations * sum(episodes) * cfg.max_steps
-        cap = _capacity(learned.counts[0].size, extra)
-        base = _counts_table(learned.counts, cap)
-        counts = [base] * len(scenarios)
-        policies = [sigma0] * len(scenarios)
-        reasons = [0] * len(scenarios)
-        done = 0
-    group = np.repeat(np.arange(len(scenarios)), episodes)
-    noise = math.radians(cfg.joint_noise_deg)
-    faults = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[r[1] for r in resolved])
-    params = EnvParams(
-        fault=jax.tree_util.tree_map(lambda x: x[jnp.asarray(group)], faults),
-        joint_noise=jnp.full(group.size, noise, jnp.float32),
-        friction_scale=jnp.ones(group.size, jnp.float32),
-    )
+    cfg = MonitorConfig() if cfg is None else cfg
+    m = _Monitor(run, out, scenarios, cfg, env)
+    st = m.start(resume, force)
     this_call = 0
-    while done < cfg.iterations and any(r == 0 for r in reasons):
+    while st.done < cfg.iterations and any(r == Stop.RUNNING for r in st.reasons):
         if stop_after is not None and this_call >= stop_after:
             break
-        it = done
-        t0 = time.perf_counter()
-        rows, repaired = {}, []
-        for g, sc in enumerate(scenarios):
-            if reasons[g]:
-                repaired.append(policies[g])
-                continue
-            if status is not None:
-                status(
-                    f"iteration {it + 1}/{cfg.iterations}: check and repair "
-                    f"{g + 1}/{len(scenarios)} ({sc.fault})"
-                )
-            ts = time.perf_counter()
-            model, w = build_choice_model(
-                policies[g], counts[g].arrays(), learned.special
-            )
-            before, total = _readings(model, w, cfg.precision)
-            mode, deltas = schedules[g]
-            rep = repair(
-                model,
-                w,
-                bound=cfg.bound,
-                deltas=deltas,
-                improve_eps=cfg.improve_eps,
-                mode=mode,
-            )
-            after, total_af = _readings(model, rep.weights, cfg.precision)
-            repaired.append(model.dense_policy(rep.weights, shape[1]))
-            rows[g] = dict(
-                iteration=it,
-                total=before["total"],
-                total_af=after["total"],
-                **{f"p_{k}": before[k] for k in OUTCOMES},
-                **{f"p_{k}_af": after[k] for k in OUTCOMES},
-                bound_reached=bool(after["total"] + total_af.bound <= cfg.bound),
-                repair_sweeps=rep.sweeps,
-                _extra=dict(
-                    repair_reason=rep.reason,
-                    total_bound=total.bound,
-                    total_af_bound=total_af.bound,
-                    states=model.n_states,
-                    choices=model.n_choices,
-                    check_repair_seconds=time.perf_counter() - ts,
-                ),
-            )
-        if status is not None:
-            status(f"iteration {it + 1}/{cfg.iterations}: {group.size} episodes")
-        values = jnp.stack([jnp.asarray(p, jnp.float32) for p in repaired])
-        rec = L.play(
-            env,
-            _robot_keys(scenarios, episodes, it),
-            values,
-            group,
-            params,
-            learned.table,
-            learned.grid,
-            max_steps=cfg.max_steps,
-            sample_mode=1,
-            start_mode=0,
-        )
-        s, a, _, s2, _, valid, _ = rec
-        observed = np.asarray(valid) & (np.asarray(a) != RESET_ACTION)
-        rec_np = [np.asarray(x) for x in rec]
-        seconds = time.perf_counter() - t0
-        for g, sc in enumerate(scenarios):
-            if reasons[g]:
-                continue
-            cols = group == g
-            summary = L.episode_summary([x[:, cols] for x in rec_np])["outcomes"]
-            weight = jnp.asarray(observed & cols[None, :], jnp.float32)
-            counts[g] = M.rescale(M.add(counts[g], s, a, s2, weight), cfg.rescale_k)
-            policies[g] = repaired[g]
-            row = rows[g]
-            extra = row.pop("_extra")
-            row.update(
-                {k: summary[k] for k in OUTCOMES},
-                cap=summary["cap"],
-                reset=summary["reset"],
-                seconds=seconds,
-            )
-            reason = 0
-            if cfg.early_stop and row["total"] <= cfg.bound:
-                reason = 1
-            elif (
-                cfg.early_stop
-                and it >= 1
-                and row["total"] - row["total_af"] < cfg.improve_eps
-            ):
-                reason = 2
-            elif it + 1 >= cfg.iterations:
-                reason = 3
-            extra.update(
-                scenario=sc.slug,
-                spec=specs[g],
-                episodes=episodes[g],
-                stop=STOP_REASONS[reason] if reason else None,
-                counts_rows=int(counts[g].size),
-                counts_overflow=float(counts[g].overflow),
-            )
-            writers[g].append(row, extra)
-            reasons[g] = reason
-            if progress is not None:
-                progress(it, sc, row, STOP_REASONS[reason] if reason else None)
-        done += 1
+        m.iteration(st, status, progress)
         this_call += 1
-        _save_checkpoint(ckpt, done, policies, counts, reasons)
-    return {
-        s.slug: dict(
-            rows=read_rows(w.csv) if os.path.exists(w.csv) else [],
-            reason=STOP_REASONS[reasons[g]],
-            spec=specs[g],
-            dir=w.dir,
-        )
-        for g, (s, w) in enumerate(zip(scenarios, writers))
-    }
+    return m.results(st)

@@ -14,11 +14,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 
 import numpy as np
 
+from mjx_standup.files import RunFileError, load_json, write_text
 from mjx_standup.monitor import catalogue
-from mjx_standup.monitor.loop import OUTCOMES, MonitorError, read_rows, write_text
+from mjx_standup.monitor.config import MonitorError
+from mjx_standup.monitor.store import OUTCOMES, read_rows
 
 COLORS = dict(
     goal="#2a9d4b",
@@ -29,17 +32,37 @@ COLORS = dict(
 )
 
 
+_SLUG = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$")
+_SCENARIO_KEYS = ("fault", "schedule", "seed", "slug", "spec")
+
+
 def _scenarios(out: str) -> list[dict]:
+    """The scenarios of a monitoring run with their rows, read from its files and
+    checked: a scenario directory is a plain name inside `out` (never a path
+    elsewhere), every iterations.csv has the columns and numbers it should."""
     path = os.path.join(out, "config.json")
     if not os.path.exists(path):
         raise MonitorError(f"{path} not found: not a monitoring run directory")
-    with open(path) as f:
-        meta = json.load(f)
+    try:
+        meta = load_json(path)
+    except RunFileError as e:
+        raise MonitorError(str(e)) from None
+    scs = meta.get("scenarios")
+    if not isinstance(scs, list) or not all(
+        isinstance(sc, dict) and all(k in sc for k in _SCENARIO_KEYS) for sc in scs
+    ):
+        raise MonitorError(f"{path}: not a monitoring run's config (no scenarios)")
     result = []
-    for sc in meta["scenarios"]:
-        csv_path = os.path.join(out, sc["slug"], "iterations.csv")
+    for sc in scs:
+        slug = sc["slug"]
+        if not isinstance(slug, str) or not _SLUG.match(slug):
+            raise MonitorError(f"{path}: scenario directory {slug!r} is not a name")
+        d = os.path.join(out, slug)
+        if os.path.islink(d):
+            raise MonitorError(f"{d} is a symbolic link; not writing through it")
+        csv_path = os.path.join(d, "iterations.csv")
         rows = read_rows(csv_path) if os.path.exists(csv_path) else []
-        result.append(dict(sc, rows=rows, dir=os.path.join(out, sc["slug"])))
+        result.append(dict(sc, rows=rows, dir=d))
     return result
 
 

@@ -24,7 +24,7 @@ after each step, in degrees:
 
 Each action takes 10-11 control periods (about 0.5 s) to settle.
 
-How it was found (sweeps/search_standup.py holds the search, and reproduces it):
+How it was found (benchmarks/search_standup.py holds the search, and reproduces it):
 steps 1-10 track, on the 30° lattice of goals, the manufacturer's stand-up from
 supine (ROBOTIS's "B getup" page, docs/ROBOT.md) as its motion engine plays it;
 steps 11-13 are the lattice path to the T-pose, chosen among those whose postures
@@ -34,7 +34,7 @@ steps (made for its V-REP model) nor this project's earlier 14 steps reach the g
 under this execution: the earlier sequence relied on 30° target jumps from the
 measured angles, at full servo torque.
 
-Measured (sweeps/standup_reliability.py, BENCHMARKS.md): 100 % goal at ±2° joint
+Measured (benchmarks/standup_reliability.py, BENCHMARKS.md): 100 % goal at ±2° joint
 noise and friction × U(0.8, 1.2), and at ±5° / × U(0.6, 1.4), in MuJoCo C; MJX
 agrees robot by robot. It holds for setpoint speeds 2.0-3.09 rad/s and ramps
 0.256-0.5 s; at 3.5 rad/s it falls in most robots, and with 30° target jumps from

@@ -1,6 +1,7 @@
 """verify/: DTMCs from (policy, counts), sound reachability, repair, Storm I/O."""
 
 from mjx_standup.verify.dtmc import (
+    ActionIds,
     ChoiceModel,
     Dtmc,
     SpecialStates,
@@ -13,6 +14,7 @@ from mjx_standup.verify.reach import ReachResult, reach, reach_labels
 from mjx_standup.verify.repair import RepairResult, optimal_bound, repair
 
 __all__ = [
+    "ActionIds",
     "ChoiceModel",
     "Dtmc",
     "ModelFileError",

@@ -26,10 +26,24 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-N_ACTIONS = 730  # 729 coupled increment actions + reset
-NULL_ACTION = 364
-RESET_ACTION = 729
 UNSAFE_LABELS = ("fallen", "collided", "far")
+
+
+@dataclass(frozen=True)
+class ActionIds:
+    """The caller's action vocabulary as verify/ needs it: `n` action ids, the
+    `reset` id (ends an episode back at the initial state; σ's choice where no
+    action was tried) and the ids σ never chooses (`never`, e.g. a null action).
+    verify/ holds no robot constants: every caller passes its own."""
+
+    n: int
+    reset: int
+    never: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        ids = (self.reset, *self.never)
+        if self.n < 1 or any(not 0 <= i < self.n for i in ids):
+            raise ValueError(f"action ids {ids} must lie in 0..{self.n - 1}")
 
 
 @dataclass(frozen=True)
@@ -118,12 +132,13 @@ class ChoiceModel:
 
     n_states: int
     choice_state: np.ndarray  # [C] int32, sorted
-    choice_action: np.ndarray  # [C] int32, action id in 0..729 (or a local index)
+    choice_action: np.ndarray  # [C] int32, action id (or a local index)
     entry_choice: np.ndarray  # [E] int32, sorted
     entry_next: np.ndarray  # [E] int32
     entry_prob: np.ndarray  # [E] float64, P(s' | s, a); rows sum to 1 per choice
     labels: dict[str, np.ndarray]
     init: int
+    reset_action: int = -1  # the action id of reset choices (-1: none, MDP files)
 
     @property
     def n_choices(self) -> int:
@@ -171,7 +186,7 @@ class ChoiceModel:
         _check_sums(out.row_sums(), "the DTMC's rows")
         return out
 
-    def dense_policy(self, weights: np.ndarray, n_actions: int = N_ACTIONS):
+    def dense_policy(self, weights: np.ndarray, n_actions: int):
         """σ as a dense [S, n_actions] array (only for small models and tests)."""
         out = np.zeros((self.n_states, n_actions))
         out[self.choice_state, self.choice_action] = weights
@@ -192,15 +207,18 @@ def policy_from_q(
     tau: float = 10.0,
     q_init: float = 10.0,
     *,
+    actions: ActionIds,
     terminal=(),
     tried: np.ndarray | None = None,
 ) -> np.ndarray:
-    """σ [S, 730] from a Q-table by the reference's softmax rule (τ = 0: argmax).
+    """σ [S, A] from a Q-table by the reference's softmax rule (τ = 0: argmax)
+    over the tried actions other than `actions.never` and `actions.reset`; a state
+    with none, and every `terminal` state, takes `actions.reset`.
 
     The reference calls an action tried where its Q differs from the initial value.
     That misses tried actions whose updates landed on the initial value itself:
     with the paper's +1 step reward and γ = 0.9, 1 + 0.9·10 = 10 is a fixed point.
-    Pass `tried` ([S, 730] bool, e.g. `tried_from_counts`) to read it from the
+    Pass `tried` ([S, A] bool, e.g. `tried_from_counts`) to read it from the
     observations instead.
     """
     if not (np.isfinite(tau) and tau >= 0):
@@ -215,8 +233,10 @@ def policy_from_q(
     tried = (q != q_init) if tried is None else np.array(tried, bool)
     if tried.shape != q.shape:
         raise ValueError(f"tried has shape {tried.shape}, Q has {q.shape}")
-    tried[:, NULL_ACTION] = False
-    tried[:, RESET_ACTION] = False
+    if q.shape[1] != actions.n:
+        raise ValueError(f"Q has {q.shape[1]} actions, the vocabulary {actions.n}")
+    tried[:, list(actions.never)] = False
+    tried[:, actions.reset] = False
     has = tried.any(axis=1)
     has[np.asarray(terminal, np.int64)] = False
     policy = np.zeros_like(q)
@@ -230,7 +250,7 @@ def policy_from_q(
         e = np.where(tried, np.exp(z), 0.0)
         policy = e / np.maximum(e.sum(axis=1, keepdims=True), 1e-300)
     policy[~has] = 0.0
-    policy[~has, RESET_ACTION] = 1.0
+    policy[~has, actions.reset] = 1.0
     return policy
 
 
@@ -244,7 +264,7 @@ def tried_from_counts(counts, shape) -> np.ndarray:
     return out
 
 
-def transition_estimates(s, a, s_next, n, far: int):
+def transition_estimates(s, a, s_next, n, far: int, n_actions: int):
     """P(s' | s, a) from counts with the reference's unknown-mass pseudo-counts.
 
     Returns (pair_s, pair_a, entry_pair, entry_next, entry_prob): one pair per
@@ -254,14 +274,14 @@ def transition_estimates(s, a, s_next, n, far: int):
     s_next, n = np.asarray(s_next, np.int64), np.asarray(n, np.float64)
     keep = n > 0
     s, a, s_next, n = s[keep], a[keep], s_next[keep], n[keep]
-    key = (s * N_ACTIONS + a) * (s_next.max(initial=0) + 1) + s_next
+    key = (s * n_actions + a) * (s_next.max(initial=0) + 1) + s_next
     order = np.argsort(key, kind="stable")
     s, a, s_next, n, key = s[order], a[order], s_next[order], n[order], key[order]
     # Sum duplicate (s, a, s') rows, then group by (s, a).
     uniq, start = np.unique(key, return_index=True)
     n = np.add.reduceat(n, start) if n.size else n
     s, a, s_next = s[start], a[start], s_next[start]
-    pair_key = s * N_ACTIONS + a
+    pair_key = s * n_actions + a
     pair_uniq, pair_start, entry_pair = np.unique(
         pair_key, return_index=True, return_inverse=True
     )
@@ -290,9 +310,10 @@ def build_choice_model(
     counts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     special: SpecialStates,
     *,
+    actions: ActionIds,
     extra_actions: bool = False,
 ) -> tuple[ChoiceModel, np.ndarray]:
-    """The learned model and σ's weights on it, from policy σ [S, 730] and counts.
+    """The learned model and σ's weights on it, from policy σ [S, A] and counts.
 
     `counts` is the learn/ format (s, a, s_next, n). Choices are the support of σ
     (plus, with `extra_actions`, every observed (s, a): the action set that the
@@ -301,22 +322,25 @@ def build_choice_model(
     policy = np.asarray(policy, np.float64)
     n_states = policy.shape[0]
     terminal = {special.goal, special.fallen, special.collided, special.far}
+    if policy.shape[1] != actions.n:
+        raise ValueError(f"σ has {policy.shape[1]} actions, the vocabulary {actions.n}")
+    A, reset = actions.n, actions.reset
     pair_s, pair_a, entry_pair, entry_next, entry_prob = transition_estimates(
-        *counts, far=special.far
+        *counts, far=special.far, n_actions=A
     )
     # Terminal states' observations are ignored: their rows are fixed.
     sup_s, sup_a = np.nonzero(policy > 0)
-    keys = [sup_s.astype(np.int64) * N_ACTIONS + sup_a]
+    keys = [sup_s.astype(np.int64) * A + sup_a]
     if extra_actions:
-        keys.append(pair_s * N_ACTIONS + pair_a)
+        keys.append(pair_s * A + pair_a)
     key = np.unique(np.concatenate(keys))
-    cs, ca = key // N_ACTIONS, key % N_ACTIONS
+    cs, ca = key // A, key % A
     keep = ~np.isin(cs, list(terminal))
     cs, ca, key = cs[keep], ca[keep], key[keep]
-    pair_key = pair_s * N_ACTIONS + pair_a
+    pair_key = pair_s * A + pair_a
     pos = np.searchsorted(pair_key, key)
     pos_c = np.minimum(pos, max(pair_key.size - 1, 0))
-    observed = (pair_key.size > 0) & (pair_key[pos_c] == key) & (ca != RESET_ACTION)
+    observed = (pair_key.size > 0) & (pair_key[pos_c] == key) & (ca != reset)
     # Entries: observed choices copy their estimate, others go to far (or init).
     e_choice, e_next, e_prob = [], [], []
     if pair_key.size:
@@ -328,13 +352,13 @@ def build_choice_model(
         e_prob.append(entry_prob[sel])
     unobs = np.flatnonzero(~observed)
     e_choice.append(unobs)
-    e_next.append(np.where(ca[unobs] == RESET_ACTION, special.init, special.far))
+    e_next.append(np.where(ca[unobs] == reset, special.init, special.far))
     e_prob.append(np.ones(unobs.size))
     # Terminal rows: one fixed choice each (action id = reset).
     term = np.array(sorted(terminal), np.int64)
     t_choice = np.arange(term.size) + cs.size
     cs = np.concatenate([cs, term])
-    ca = np.concatenate([ca, np.full(term.size, RESET_ACTION)])
+    ca = np.concatenate([ca, np.full(term.size, reset)])
     e_choice.append(t_choice)
     e_next.append(np.where(term == special.goal, special.goal, special.init))
     e_prob.append(np.ones(term.size))
@@ -358,11 +382,12 @@ def build_choice_model(
         entry_prob=e_prob[eorder].astype(np.float64),
         labels=special.labels(),
         init=special.init,
+        reset_action=reset,
     )
     return model, weights
 
 
-def build_dtmc(policy, counts, special: SpecialStates) -> Dtmc:
+def build_dtmc(policy, counts, special: SpecialStates, actions: ActionIds) -> Dtmc:
     """The paper's DTMC from σ and M (convenience over `build_choice_model`)."""
-    model, weights = build_choice_model(policy, counts, special)
+    model, weights = build_choice_model(policy, counts, special, actions=actions)
     return model.dtmc(weights)

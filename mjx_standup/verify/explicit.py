@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_standup.files import write_text
 from mjx_standup.verify.dtmc import Dtmc
 
 ROW_TOLERANCE = 1e-6  # |Σ_s' P(s, s') − 1| allowed before a row is refused
@@ -240,13 +241,6 @@ def load_dtmc(
     return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=int(init[0]))
 
 
-def _atomic_write(path: str | os.PathLike, text: str) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _fmt(p: float) -> str:
     return repr(float(p))
 
@@ -258,7 +252,7 @@ def write_tra(path: str | os.PathLike, dtmc: Dtmc) -> None:
         f"{s} {d} {_fmt(p)}"
         for s, d, p in zip(src.tolist(), dtmc.indices.tolist(), dtmc.probs.tolist())
     ]
-    _atomic_write(path, "dtmc\n" + "\n".join(rows) + "\n")
+    write_text(path, "dtmc\n" + "\n".join(rows) + "\n")
 
 
 def write_lab(path: str | os.PathLike, dtmc: Dtmc) -> None:
@@ -270,7 +264,7 @@ def write_lab(path: str | os.PathLike, dtmc: Dtmc) -> None:
             per_state.setdefault(s, []).append(name)
     lines = ["#DECLARATION", " ".join(labels), "#END"]
     lines += [f"{s} {' '.join(names)}" for s, names in sorted(per_state.items())]
-    _atomic_write(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def write_drn(path: str | os.PathLike, dtmc: Dtmc) -> None:
@@ -301,7 +295,7 @@ def write_drn(path: str | os.PathLike, dtmc: Dtmc) -> None:
         lo, hi = dtmc.indptr[s], dtmc.indptr[s + 1]
         for d, p in zip(dtmc.indices[lo:hi].tolist(), dtmc.probs[lo:hi].tolist()):
             out.append(f"\t\t{d} : {_fmt(p)}")
-    _atomic_write(path, "\n".join(out) + "\n")
+    write_text(path, "\n".join(out) + "\n")
 
 
 def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:

@@ -205,11 +205,6 @@ def refine(rows, cols, vals, maybe, yes, lo, u, epsilon, max_iter):
     return jax.lax.while_loop(cond, body, (lo, u, jnp.int32(0)))
 
 
-@partial(jax.jit, static_argnames=("maxiter",))
-def _krylov_jit(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter):
-    return krylov_candidate(rows, cols, vals, maybe, yes, x0, v0, tol, maxiter)
-
-
 _krylov_many = jax.jit(
     jax.vmap(krylov_candidate, in_axes=(None, None, None, 0, 0, 0, 0, None, None)),
     static_argnames=("maxiter",),

@@ -48,7 +48,6 @@ from mjx_standup.verify.reach import (
 )
 
 PAPER_DELTAS = (0.2, 0.1, 0.05, 0.01)
-REFERENCE_DELTAS = (0.2, 0.1, 0.05, 0.01, 0.001, 0.0001)
 TOTAL_DELTA = 1e-6
 STOP_REASONS = ("running", "bound", "schedule", "max_sweeps")
 
@@ -377,7 +376,7 @@ def optimal_bound(
     n, cs = model.n_states, model.choice_state
     # Start from each state's first choice that is not the reset action.
     first = np.full(n, -1)
-    order = np.lexsort((model.choice_action == 729, cs))
+    order = np.lexsort((model.choice_action == model.reset_action, cs))
     for c in order[::-1]:
         first[cs[c]] = c
     choice = first.copy()

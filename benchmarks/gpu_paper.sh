@@ -2,12 +2,12 @@
 # The paper-scale GPU runs of BENCHMARKS.md, in stages with deadlines, for the device
 # tool (one call = one stage list; at most 10 minutes a call). Usage, on the device:
 #
-#   bash sweeps/gpu_paper.sh learn   # statespace + learn (paper presets)
-#   bash sweeps/gpu_paper.sh sweep   # the paper sweep on runs/gpu/learn
-#   bash sweeps/gpu_paper.sh bench   # reliability, bench_sim in both floats, scaling
-#   bash sweeps/gpu_paper.sh short   # all of it cut to one call: pipe, a short
+#   bash benchmarks/gpu_paper.sh learn   # statespace + learn (paper presets)
+#   bash benchmarks/gpu_paper.sh sweep   # the paper sweep on runs/gpu/learn
+#   bash benchmarks/gpu_paper.sh bench   # reliability, bench_sim in both floats, scaling
+#   bash benchmarks/gpu_paper.sh short   # all of it cut to one call: pipe, a short
 #                                    # learn, a 3-iteration one-seed sweep
-#   bash sweeps/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
+#   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
 #
@@ -68,21 +68,21 @@ learn)
     --out runs/gpu/learn --json
   ;;
 bench)
-  stage reliability 90 python3 -m sweeps.standup_reliability --robots 1024 \
+  stage reliability 90 python3 -m benchmarks.standup_reliability --robots 1024 \
     --threads 16 --out runs/gpu/reliability.json
   for p in float64 float32; do
-    stage bench_sim_$p 150 python3 -m sweeps.bench_sim --batch 1024,8192 \
+    stage bench_sim_$p 150 python3 -m benchmarks.bench_sim --batch 1024,8192 \
       --threads 16 --dtype $p --out runs/gpu/bench_sim_$p.json
   done
-  stage scaling 150 python3 -m sweeps.bench_scaling --devices 1,2,4,8 \
+  stage scaling 150 python3 -m benchmarks.bench_scaling --devices 1,2,4,8 \
     --batch 4096 --out runs/gpu/scaling.json
   ;;
 standup)
-  stage reliability64 240 python3 -m sweeps.standup_reliability --robots 1024 \
+  stage reliability64 240 python3 -m benchmarks.standup_reliability --robots 1024 \
     --threads 16 --out runs/gpu/reliability_float64.json
-  stage reliability32 150 python3 -m sweeps.standup_reliability --robots 1024 \
+  stage reliability32 150 python3 -m benchmarks.standup_reliability --robots 1024 \
     --backends mjx --dtype float32 --out runs/gpu/reliability_float32.json
-  stage search 150 python3 -m sweeps.search_standup --robots 32 --verify 256 \
+  stage search 150 python3 -m benchmarks.search_standup --robots 32 --verify 256 \
     --finishes 60 --processes 16 --out runs/gpu/search.json
   ;;
 sweep)
@@ -105,7 +105,7 @@ short)
     --out runs/gpu/learn --json
   stage sweep $((LIMIT * 33 / 100)) $MJX sweep --preset paper --run runs/gpu/learn \
     --seeds 1 --iterations 3 --out runs/gpu/sweep
-  stage reliability $((LIMIT * 13 / 100)) python3 -m sweeps.standup_reliability \
+  stage reliability $((LIMIT * 13 / 100)) python3 -m benchmarks.standup_reliability \
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)

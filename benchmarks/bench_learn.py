@@ -8,7 +8,7 @@ on the pipe just built, warm (the first batch of each B, which compiles, is time
 apart). Targets (learn issue): paper-scale pipe ≤ 60 s and ≥ 100K episodes in
 ≤ 5 min on one H100.
 
-    python -m sweeps.bench_learn --prefixes 14 --actions 728 --repetitions 10 \\
+    python -m benchmarks.bench_learn --prefixes 14 --actions 728 --repetitions 10 \\
         --batch 1024,4096 --batches 5 --out bench_learn.json
 """
 

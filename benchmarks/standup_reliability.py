@@ -12,7 +12,7 @@ outcome in both backends.
 MuJoCo C plays all robots of a level in one `CpuBatch` (MuJoCo's own threads);
 MJX plays them in one jitted batch.
 
-    python -m sweeps.standup_reliability --robots 256 --levels 2:0.2,5:0.4 \
+    python -m benchmarks.standup_reliability --robots 256 --levels 2:0.2,5:0.4 \
         [--backends mujoco,mjx] [--dtype float64] [--periods 0] [--out rel.json]
 """
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjx_standup.verify.dtmc import RESET_ACTION, SpecialStates, build_choice_model
+from mjx_standup.learn.run import ACTIONS
+from mjx_standup.verify.dtmc import SpecialStates, build_choice_model
 
 
 def pipe_model(
@@ -72,7 +73,7 @@ def pipe_model(
             c_list += c.tolist()
     policy = np.zeros((n_states, 730))
     policy[policy_rows, policy_cols] = policy_vals
-    policy[n_core:, RESET_ACTION] = 1.0
+    policy[n_core:, ACTIONS.reset] = 1.0
     counts = tuple(np.asarray(v) for v in (s_list, a_list, t_list, c_list))
-    model, weights = build_choice_model(policy, counts, special)
+    model, weights = build_choice_model(policy, counts, special, actions=ACTIONS)
     return model, weights, special

@@ -8,7 +8,7 @@ needed × substeps / wall time, warm) and the efficiency against one device,
 throughput(n) / (n × throughput(1)), for both (ideal: 1). With `--run RUN` (a
 learned run), Q-learning episodes/s of `loop.play_batch` are measured the same way.
 
-    python -m sweeps.bench_scaling --devices 1,2,4,8 --batch 4096 --out F.json
+    python -m benchmarks.bench_scaling --devices 1,2,4,8 --batch 4096 --out F.json
 
 On a CPU, `XLA_FLAGS=--xla_force_host_platform_device_count=4` makes 4 devices of
 the same cores: useful to run the script, meaningless as a speed-up.

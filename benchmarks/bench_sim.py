@@ -10,7 +10,7 @@ servo setpoints and simulates 50 ms control periods until the robot has settled
   MJX also computes steps for robots that have already settled (a vmapped
   while_loop runs until the slowest robot settles): `mjx_computed_steps_s`.
 
-    python -m sweeps.bench_sim --batch 1,16,128 [--backends mjx,mujoco] [--out F]
+    python -m benchmarks.bench_sim --batch 1,16,128 [--backends mjx,mujoco] [--out F]
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ U(1 − f, 1 + f)) in MuJoCo C (a process pool) or MJX (one batch); a candidate 
 by (reaches the goal unperturbed, goals, fewer actions). The best few are played
 again on `--verify` robots. Writes the ranking and the whole configuration as JSON.
 
-    python -m sweeps.search_standup --robots 16 --verify 64 --out search.json
+    python -m benchmarks.search_standup --robots 16 --verify 64 --out search.json
 """
 
 from __future__ import annotations
@@ -44,11 +44,11 @@ from collections import deque
 import mujoco
 import numpy as np
 
+from benchmarks.standup_reliability import parse_levels
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode, encode
 from mjx_standup.sim.base import load_model, raw_to_angles, robot_spec
-from sweeps.standup_reliability import parse_levels
 
 # ROBOTIS Premium "B getup" (stand up from supine), raw servo positions of ids
 # 1..18 and each step's time in seconds, then the Walk Ready pose (docs/ROBOT.md).

@@ -8,7 +8,7 @@ Measures, in this order and on the same machine:
   Storm computing x at every sweep (via files). The Storm loop is run for
   `--storm-sweeps` sweeps and its per-sweep time is extrapolated to our sweep count.
 
-    python -m sweeps.bench_verify [--storm-sweeps 5] [--out bench_verify.json]
+    python -m benchmarks.bench_verify [--storm-sweeps 5] [--out bench_verify.json]
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ import time
 import jax
 import numpy as np
 
+from benchmarks.pipe_dtmc import pipe_model
 from mjx_standup.verify.explicit import write_lab, write_tra
 from mjx_standup.verify.reach import reach
 from mjx_standup.verify.repair import repair
-from sweeps.pipe_dtmc import pipe_model
 
 UNSAFE = ["fallen", "collided", "far"]
 

@@ -1,0 +1,152 @@
+"""The `mjx-standup` parser and entry point: global options, then one command.
+
+Every user error (bad file, bad option value, unknown fault or label, unusable run
+directory) ends in one line on stderr, `mjx-standup: error: ...`, and exit status
+2, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from mjx_standup.cli import learn, monitor, sim, verify
+from mjx_standup.cli.args import Parser, UserError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog="mjx-standup",
+        description="Learn, verify and repair a humanoid stand-up (MuJoCo MJX).",
+    )
+    p.add_argument(
+        "--dtype",
+        choices=["float64", "float32"],
+        default=os.environ.get("MJX_STANDUP_DTYPE", "float64"),
+        help="simulator floats (default float64, or $MJX_STANDUP_DTYPE)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=["auto", "mjx", "mujoco"],
+        default=os.environ.get("MJX_STANDUP_BACKEND", "auto"),
+        help="simulator of every command: MJX, MuJoCo C, or auto (MuJoCo C when "
+        "JAX runs on a CPU, MJX on an accelerator; default, or $MJX_STANDUP_BACKEND)",
+    )
+    p.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="spread robots over the first N devices (default all, or "
+        "$MJX_STANDUP_DEVICES)",
+    )
+    d = p.add_argument_group(
+        "several hosts (jax.distributed; run the same command on every host)"
+    )
+    d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    d.add_argument("--processes", type=int, metavar="N", help="processes in all")
+    d.add_argument("--process-id", type=int, dest="process_id", metavar="I")
+    d.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join with the values JAX finds itself (e.g. under SLURM)",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    verify.add_commands(sub)
+    sim.add_commands(sub)
+    learn.add_commands(sub)
+    monitor.add_commands(sub)
+    return p
+
+
+def _devices(args) -> None:
+    """jax.distributed first (if asked), then the --devices limit."""
+    from mjx_standup import shard
+
+    many = (args.coordinator, args.processes, args.process_id)
+    if args.distributed or any(v is not None for v in many):
+        if not args.distributed and any(v is None for v in many):
+            raise UserError(
+                "--coordinator, --processes and --process-id go together "
+                "(or --distributed, for JAX's cluster detection)"
+            )
+        if args.processes is not None and args.process_id is not None:
+            if not 0 <= args.process_id < args.processes:
+                raise UserError(f"--process-id must be in 0..{args.processes - 1}")
+        try:
+            shard.initialize_distributed(*many)
+        except Exception as e:  # JAX's own message says what failed
+            msg = str(e).strip().splitlines()
+            raise UserError(f"jax.distributed: {msg[0] if msg else e}") from None
+    if args.devices is not None:
+        shard.set_devices(args.devices)
+    else:
+        shard.devices()  # checks $MJX_STANDUP_DEVICES
+
+
+def _compile_cache() -> None:
+    """JAX's persistent compilation cache under the user's cache directory, so a
+    second run skips MJX's minutes of compiling: $JAX_COMPILATION_CACHE_DIR if
+    set, else $XDG_CACHE_HOME (or ~/.cache)/mjx-standup/jax;
+    MJX_STANDUP_COMPILE_CACHE=off turns it off."""
+    if os.environ.get("MJX_STANDUP_COMPILE_CACHE", "").lower() in ("off", "0", "no"):
+        return
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # JAX reads it itself
+    import jax
+
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    jax.config.update(
+        "jax_compilation_cache_dir", os.path.join(base, "mjx-standup", "jax")
+    )
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The library's errors that a user's input can cause: one line each."""
+    from mjx_standup.files import RunFileError
+    from mjx_standup.learn.run import RunError
+    from mjx_standup.monitor.config import MonitorError
+    from mjx_standup.pipeline import PipelineError
+    from mjx_standup.sim.faults import FaultError
+    from mjx_standup.sim.playback import RenderError
+    from mjx_standup.verify.explicit import ModelFileError
+
+    return (
+        UserError,
+        ModelFileError,
+        PipelineError,
+        MonitorError,
+        RunError,
+        RunFileError,
+        FaultError,
+        RenderError,
+    )
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from mjx_standup import set_dtype
+
+    _compile_cache()
+    try:
+        set_dtype(args.dtype)
+        _devices(args)
+        # Read by mjx_standup.sim.cpu_batch.make_env (no import needed here).
+        os.environ["MJX_STANDUP_BACKEND"] = args.backend
+    except (ValueError, UserError) as e:
+        print(f"mjx-standup: error: {e}", file=sys.stderr)
+        return 2
+
+    try:
+        return int(args.func(args) or 0)
+    except Exception as e:
+        # The error classes are imported only now: importing them loads the
+        # simulator, and `scripted --render` picks the GL platform before that.
+        if not isinstance(e, _user_errors()):
+            raise
+        print(f"mjx-standup: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mjx-standup: interrupted", file=sys.stderr)
+        return 130

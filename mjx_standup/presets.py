@@ -1,0 +1,105 @@
+"""Named presets, typed, in one place: the pipe, learning and monitoring settings and
+the sweep's faults and seeds of each scale.
+
+- `tiny`: under a minute on a 2-core CPU (CI, a quick look);
+- `demo`: `mjx-standup demo`'s default, minutes on a 2-core CPU (MuJoCo C);
+- `paper`: the paper's scale and protocol, for a GPU (docs/PROTOCOL.md lists every
+  difference from the paper and the reference code, and the options behind them).
+
+Every config is a frozen dataclass; `dataclasses.replace` derives variants.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjx_standup.learn.loop import LearnConfig
+from mjx_standup.learn.pipe import PipeConfig
+from mjx_standup.monitor.catalogue import PAPER_FAULTS
+from mjx_standup.monitor.config import MonitorConfig
+from mjx_standup.sim.scripted import SCRIPTED
+
+# Fault cases of the small presets: no fault, the learned policy's most frequent
+# action colliding (the paper's choice of 579), a dead elbow.
+SMALL_FAULTS = ("none", "action:top1", "actuator:left_elbow")
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """Everything one scale of the pipeline needs."""
+
+    name: str
+    pipe: PipeConfig
+    learn: LearnConfig
+    monitor: MonitorConfig
+    faults: tuple[str, ...]  # the sweep's fault cases
+    seeds: int  # the sweep's seeds per fault
+    schedules: tuple[str, ...] = ("total",)  # the sweep's repair schedules
+
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset(
+        name="tiny",
+        # Every prefix x the scripted actions and four others (14 x 14), one
+        # unperturbed repetition, so that the noise-free episodes of learning and
+        # monitoring stay in the pipe.
+        pipe=PipeConfig(
+            actions=tuple(sorted(set(SCRIPTED) | {12, 121, 394, 700})),
+            repetitions=1,
+            joint_noise_deg=0.0,
+            friction_jitter=0.0,
+        ),
+        learn=LearnConfig(
+            episodes=96,
+            batch=16,
+            max_steps=16,
+            joint_noise_deg=0.0,
+            counts_capacity=1 << 16,
+        ),
+        monitor=MonitorConfig(
+            iterations=3, episodes=8, max_steps=16, joint_noise_deg=0.0
+        ),
+        faults=SMALL_FAULTS,
+        seeds=1,
+    ),
+    "demo": Preset(
+        name="demo",
+        # Every prefix x all 728 actions, one unperturbed repetition; enough
+        # noise-free episodes that the counts of the scripted path outgrow the
+        # pseudo-counts.
+        pipe=PipeConfig(repetitions=1, joint_noise_deg=0.0, friction_jitter=0.0),
+        learn=LearnConfig(
+            episodes=2048,
+            batch=64,
+            max_steps=20,
+            joint_noise_deg=0.0,
+            counts_capacity=1 << 18,
+        ),
+        monitor=MonitorConfig(
+            iterations=5, episodes=30, max_steps=20, joint_noise_deg=0.0
+        ),
+        faults=SMALL_FAULTS,
+        seeds=1,
+    ),
+    "paper": Preset(
+        name="paper",
+        # Every prefix x 728 actions x 10 perturbed repetitions; 100K episodes.
+        pipe=PipeConfig(),
+        learn=LearnConfig(episodes=100_000, batch=4096, max_steps=30),
+        monitor=MonitorConfig(
+            iterations=10, episodes=50, max_steps=30, joint_noise_deg=2.0
+        ),
+        faults=PAPER_FAULTS,
+        seeds=3,
+    ),
+}
+
+NAMES = tuple(sorted(PRESETS))
+
+
+def get(name: str) -> Preset:
+    """The preset called `name` (ValueError naming the known ones otherwise)."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"no preset {name!r} (presets: {', '.join(NAMES)})") from None
