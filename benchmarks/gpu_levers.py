@@ -1,0 +1,276 @@
+"""Where a batched MJX action step spends its time, and what each cost lever buys
+without breaking the stand-up: one script for one device call.
+
+1. Breakdown: one physics step of B robots mid stand-up (after 6 scripted actions),
+   split into MJX's stages, each jitted and vmapped alone and timed (median of
+   repeats, synchronised): smooth (kinematics, COM, inertia, factor M), collision,
+   constraint assembly, velocity + actuation + acceleration, the constraint solver,
+   integration; and the whole `mjx.step` for comparison.
+2. Levers: per model variant (float32 or float64; solver and line-search
+   iterations; the 18 explicit self-collision pairs on or off; joint friction loss
+   on or off), B perturbed robots (±2° joint noise, friction ±20 %, the same
+   initial states for every variant) play the scripted stand-up in one batch:
+   computed physics steps/s (every robot steps until the slowest has settled),
+   the goal rate, and the robots whose outcome differs from the base variant's.
+   Variants run in the order given until `--budget` seconds have passed; every
+   result is appended to `--out` as one JSON line when it is done.
+
+    python -m benchmarks.gpu_levers --batch 8192 --out levers.jsonl \
+        --variants f32,f32-solver1,f32-nopairs,f32-both,f64
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    dtype: str = "float32"
+    iterations: int | None = None  # solver iterations (model: 4)
+    ls_iterations: int | None = None  # line search (model: 8)
+    pairs: bool = True  # the 18 explicit self-collision pairs
+    frictionloss: bool = True  # joint friction loss (one constraint row a joint)
+    max_contact_points: int | None = None  # MJX: keep the deepest N contacts
+    max_geom_pairs: int | None = None  # MJX: broad phase keeps the N nearest pairs
+
+
+V = Variant
+VARIANTS = {
+    "f64": V(dtype="float64"),
+    "f32": V(),
+    "f32-solver1": V(iterations=1, ls_iterations=4),
+    "f32-solver2": V(iterations=2, ls_iterations=4),
+    "f32-maxcon16": V(max_contact_points=16),
+    "f32-maxcon8": V(max_contact_points=8),
+    "f32-maxpairs8": V(max_geom_pairs=8),
+    "f32-solver1-maxcon16": V(iterations=1, ls_iterations=4, max_contact_points=16),
+    "f32-nopairs": V(pairs=False),
+    "f32-both": V(iterations=1, ls_iterations=4, pairs=False),
+    "f32-nofrictionloss": V(frictionloss=False),
+}
+
+
+def variant_xml(v: Variant) -> str:
+    """The model file of a variant (a temporary MJCF written by MjSpec)."""
+    import mujoco
+
+    from mjx_standup.sim import constants as C
+
+    spec = mujoco.MjSpec.from_file(str(C.MODEL_XML))
+    if v.iterations is not None:
+        spec.option.iterations = v.iterations
+    if v.ls_iterations is not None:
+        spec.option.ls_iterations = v.ls_iterations
+    if not v.pairs:
+        for p in list(spec.pairs):
+            spec.delete(p)
+    if not v.frictionloss:
+        for j in spec.joints:
+            j.frictionloss = 0.0
+    for name in ("max_contact_points", "max_geom_pairs"):
+        value = getattr(v, name)
+        if value is not None:
+            num = spec.add_numeric()
+            num.name = name
+            num.data = [float(value)]
+    spec.compile()
+    path = os.path.join(tempfile.mkdtemp(), "bioloid.xml")
+    # Asset paths (meshes, none today) stay relative to the original model.
+    spec.modelfiledir = os.path.dirname(str(C.MODEL_XML))
+    with open(path, "w") as f:
+        f.write(spec.to_xml())
+    return path
+
+
+def _median_time(fn, *args, repeats=20):
+    import jax
+
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def breakdown(batch: int) -> dict:
+    """Seconds per batched call of each MJX stage, on robots mid stand-up."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+
+    from mjx_standup.sim.env import EnvParams, StandupEnv
+    from mjx_standup.sim.scripted import SCRIPTED
+
+    env = StandupEnv()
+    m = env.mx
+    params = EnvParams.default(joint_noise=math.radians(2.0))
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
+    state = reset(keys, params)
+    for a in SCRIPTED[:6]:
+        state = step(state, jnp.full(batch, a, jnp.int32), params)
+    d = state.data
+
+    def smooth_part(d):
+        d = smooth.kinematics(m, d)
+        d = smooth.com_pos(m, d)
+        d = smooth.crb(m, d)
+        return smooth.factor_m(m, d)
+
+    def vel_act_acc(d):
+        d = forward.fwd_velocity(m, d)
+        d = forward.fwd_actuation(m, d)
+        return forward.fwd_acceleration(m, d)
+
+    stages = {
+        "smooth (kinematics, com, crb, factor_m)": smooth_part,
+        "collision": lambda d: collision_driver.collision(m, d),
+        "make_constraint": lambda d: constraint.make_constraint(m, d),
+        "velocity + actuation + acceleration": vel_act_acc,
+        "solver": lambda d: solver.solve(m, d),
+        "integrate (euler)": lambda d: forward.euler(m, d),
+        "whole mjx.step": lambda d: mjx.step(m, d),
+    }
+    d = jax.jit(jax.vmap(lambda d: forward.forward(m, d)))(d)
+    out = {}
+    for name, fn in stages.items():
+        f = jax.jit(jax.vmap(fn))
+        out[name] = _median_time(f, d)
+    parts = sum(v for k, v in out.items() if k != "whole mjx.step")
+    ncon = int(np.asarray(d._impl.contact.dist).shape[-1])
+    nefc = int(np.asarray(d._impl.efc_J).shape[-2])
+    return dict(
+        batch=batch,
+        seconds=out,
+        sum_of_stages=parts,
+        contacts_per_robot=ncon,
+        constraint_rows_per_robot=nefc,
+        steps_per_s_whole=batch / out["whole mjx.step"],
+    )
+
+
+def play(variant: str, batch: int, base_outcome=None) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup import set_dtype
+    from mjx_standup.sim import task
+    from mjx_standup.sim.env import EnvParams, StandupEnv
+    from mjx_standup.sim.scripted import SCRIPTED
+
+    v = VARIANTS[variant]
+    set_dtype(v.dtype)
+    path = variant_xml(v)
+    env = StandupEnv(model_path=path)
+    rng = np.random.default_rng(0)
+    one = EnvParams.default(joint_noise=math.radians(2.0))
+    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * batch), one)
+    params = dataclasses.replace(
+        params,
+        friction_scale=jnp.asarray(rng.uniform(0.8, 1.2, batch), jnp.float32),
+    )
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    reset = jax.jit(jax.vmap(env.reset))
+    step = jax.jit(jax.vmap(env.step))
+    t0 = time.perf_counter()
+    state = reset(keys, params)
+    jax.block_until_ready(step(state, jnp.full(batch, SCRIPTED[0], jnp.int32), params))
+    compile_s = time.perf_counter() - t0
+    state = reset(keys, params)
+    jax.block_until_ready(state)
+    computed = useful = 0
+    t0 = time.perf_counter()
+    for a in SCRIPTED:
+        state = step(state, jnp.full(batch, a, jnp.int32), params)
+        periods = np.asarray(state.periods)
+        computed += int(periods.max()) * env.substeps * batch
+        useful += int(periods.sum()) * env.substeps
+    seconds = time.perf_counter() - t0
+    outcome = np.asarray(state.outcome)
+    row = dict(
+        variant=variant,
+        **dataclasses.asdict(v),
+        model_iterations=int(env.mj_model.opt.iterations),
+        model_ls_iterations=int(env.mj_model.opt.ls_iterations),
+        model_pairs=int(env.mj_model.npair),
+        contacts_per_robot=int(np.asarray(state.data._impl.contact.dist).shape[-1]),
+        batch=batch,
+        compile_s=compile_s,
+        seconds=seconds,
+        computed_steps_s=computed / seconds,
+        useful_steps_s=useful / seconds,
+        goal_rate=float(np.mean(outcome == task.GOAL)),
+        outcomes={
+            (task.OUTCOMES[o] if o != task.RUNNING else "incomplete"): int(n)
+            for o, n in zip(*np.unique(outcome, return_counts=True))
+        },
+    )
+    if base_outcome is not None:
+        row["differs_from_base"] = int(np.sum(outcome != base_outcome))
+    return row, outcome
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=8192)
+    ap.add_argument(
+        "--variants",
+        default="f32,f32-maxcon16,f32-solver1,f32-solver1-maxcon16,f32-maxpairs8,"
+        "f32-nopairs,f32-both,f64",
+    )
+    ap.add_argument("--breakdown-batch", type=int, default=8192)
+    ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--budget", type=float, default=520.0, help="seconds")
+    ap.add_argument("--out", default="levers.jsonl")
+    args = ap.parse_args(argv)
+    start = time.perf_counter()
+    import jax
+    import mujoco
+
+    def emit(obj):
+        obj = dict(obj, elapsed_s=time.perf_counter() - start)
+        print(json.dumps(obj), flush=True)
+        with open(args.out, "a") as f:
+            f.write(json.dumps(obj) + "\n")
+
+    emit(
+        dict(
+            info=True,
+            date=time.strftime("%Y-%m-%d %H:%M"),
+            device=str(jax.devices()[0]),
+            jax=jax.__version__,
+            mujoco=mujoco.__version__,
+        )
+    )
+    if not args.no_breakdown:
+        from mjx_standup import set_dtype
+
+        set_dtype("float32")
+        emit(dict(breakdown=breakdown(args.breakdown_batch)))
+    base = None
+    for v in args.variants.split(","):
+        if time.perf_counter() - start > args.budget:
+            emit(dict(skipped=v, reason="budget"))
+            continue
+        row, outcome = play(v, args.batch, base)
+        if base is None:
+            base = outcome
+        emit(row)
+
+
+if __name__ == "__main__":
+    main()
