@@ -95,16 +95,15 @@ def run(args, ids, env):
         )
         q = jnp.full((int(table.n), C.N_ACTIONS), 10.0, jnp.float32)
         counts = M.Counts.empty(lc.counts_capacity)
-        qp = lc.q_params()
         key = jax.random.PRNGKey(0)
         t0 = time.perf_counter()
-        q, counts, qp, _ = loop.learn_batch(env, lc, key, q, counts, qp, table, grid)
+        q, counts, *_ = loop.learn_batch(env, lc, key, q, counts, table, grid, 0)
         jax.block_until_ready(q)
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         for i in range(args.batches):
-            q, counts, qp, summary = loop.learn_batch(
-                env, lc, jax.random.fold_in(key, i + 1), q, counts, qp, table, grid
+            q, counts, summary, *_ = loop.learn_batch(
+                env, lc, jax.random.fold_in(key, i + 1), q, counts, table, grid, i + 1
             )
         jax.block_until_ready(q)
         seconds = time.perf_counter() - t0

@@ -210,14 +210,16 @@ def repair(
     *,
     tau: float = 10.0,
     bound: float = 1e-3,
-    deltas=(0.2, 0.1, 0.05, 0.01),
+    deltas=None,
     mode: str = "delta",
     improve_eps: float = 1e-6,
     unsafe=("fallen", "collided", "far"),
     out: str | None = None,
+    ties: bool = True,
 ):
-    """Greedy repair of σ from the run's Q; the repaired σ goes to `out` (default
-    run/policy_repaired.npz). Returns (LearnedModel, verify.RepairResult, path)."""
+    """Greedy repair of σ from the run's Q (`deltas` None: the mode's own, see
+    verify.repair); the repaired σ goes to `out` (default run/policy_repaired.npz).
+    Returns (LearnedModel, verify.RepairResult, path)."""
     from mjx_standup.verify.repair import repair as greedy
 
     lm = learned_model(run, tau)
@@ -229,6 +231,7 @@ def repair(
         mode=mode,
         improve_eps=improve_eps,
         unsafe=list(unsafe),
+        ties=ties,
     )
     path = out or os.path.join(run, "policy_repaired.npz")
     save_policy(path, lm.model, res.weights)

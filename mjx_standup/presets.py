@@ -16,7 +16,7 @@ import dataclasses
 from mjx_standup.learn.loop import LearnConfig
 from mjx_standup.learn.pipe import PipeConfig
 from mjx_standup.monitor.catalogue import PAPER_FAULTS
-from mjx_standup.monitor.config import MonitorConfig
+from mjx_standup.monitor.config import MonitorConfig, Scenario
 from mjx_standup.sim.scripted import SCRIPTED
 
 # Fault cases of the small presets: no fault, the learned policy's most frequent
@@ -35,6 +35,20 @@ class Preset:
     faults: tuple[str, ...]  # the sweep's fault cases
     seeds: int  # the sweep's seeds per fault
     schedules: tuple[str, ...] = ("total",)  # the sweep's repair schedules
+    # Per fault case: (iterations, episodes per iteration) where they differ from
+    # the monitor config's (the paper ran its cases at different sizes).
+    case_sizes: tuple[tuple[str, int, int], ...] = ()
+
+    def scenarios(self, faults=None, schedules=None, seeds=None) -> list[Scenario]:
+        """The sweep's scenarios: every fault × schedule × seed, each case at its
+        size (`case_sizes`) or the monitor config's."""
+        sizes = {f: (i, e) for f, i, e in self.case_sizes}
+        return [
+            Scenario(f, s, seed, *reversed(sizes[f]) if f in sizes else (None, None))
+            for f in (faults or self.faults)
+            for s in (schedules or self.schedules)
+            for seed in range(seeds or self.seeds)
+        ]
 
 
 PRESETS: dict[str, Preset] = {
@@ -91,6 +105,22 @@ PRESETS: dict[str, Preset] = {
         ),
         faults=PAPER_FAULTS,
         seeds=3,
+        # The paper repairs with its δ schedule (0.2, 0.1, 0.05, 0.01).
+        schedules=("paper",),
+        # The paper's runs: 10 × 50 (action 579), 20 × 60 (579 and 337); the
+        # others 30 or 60 episodes an iteration: 60 where its table counts 60
+        # (both elbow encoders), 30 where it counts 30 (both shoulder laterals)
+        # and where it does not say; 10 iterations where it does not say.
+        case_sizes=(
+            ("action:top1", 10, 50),
+            ("action:top2", 20, 60),
+            ("actuator:left_ankle_swing", 10, 30),
+            ("actuator:left_elbow", 10, 30),
+            ("actuator:both_elbows", 10, 30),
+            ("actuator:both_shoulder_laterals", 10, 30),
+            ("encoder:both_elbows", 10, 60),
+            ("encoder:both_shoulder_laterals", 10, 30),
+        ),
     ),
 }
 

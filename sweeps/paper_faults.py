@@ -26,7 +26,7 @@ def main(argv=None) -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--run", help="a learned run (default: learn in OUT/learn)")
     ap.add_argument("--seeds", type=int, help="default: the preset's")
-    ap.add_argument("--schedule", default="total", help="repair schedule")
+    ap.add_argument("--schedule", help="repair schedule (default: the preset's)")
     ap.add_argument("--iterations", type=int, help="default: the preset's")
     args = ap.parse_args(argv)
 
@@ -37,7 +37,13 @@ def main(argv=None) -> None:
     run = args.run or os.path.join(args.out, "learn")
     if args.run is None:
         pipeline.learned_run(run, preset)
-    cases = scenarios(PAPER_FAULTS, [args.schedule], args.seeds or preset.seeds)
+    schedules = [args.schedule] if args.schedule else None
+    if args.iterations:  # every case at the size asked for
+        cases = scenarios(
+            PAPER_FAULTS, schedules or preset.schedules, args.seeds or preset.seeds
+        )
+    else:  # each case at the preset's size for it
+        cases = preset.scenarios(PAPER_FAULTS, schedules, args.seeds)
     out = os.path.join(args.out, "monitor")
     resume = os.path.exists(os.path.join(out, "checkpoint.npz"))
     pipeline.monitor(run, out, cases, cfg, resume=resume)

@@ -49,15 +49,16 @@ def main(run: str, out: str) -> None:
     values, table, grid = shard.put_replicated(
         (jnp.zeros((1, int(table.n), 730), jnp.float32), table, grid)
     )
-    keys, group, params = shard.put_batch(
+    keys, group, eps, params = shard.put_batch(
         (
             jax.random.split(jax.random.PRNGKey(0), b),
             jnp.zeros(b, jnp.int32),
+            jnp.full(b, 0.1, jnp.float32),
             loop.per_robot(EnvParams.default(), b),
         )
     )
-    scalars = (jnp.float32(0.1), jnp.int32(0), jnp.int32(1))
-    text = fn.lower(keys, values, group, *scalars, table, grid, params)
+    scalars = (jnp.int32(0), jnp.int32(1), jnp.float32(1.0))
+    text = fn.lower(keys, values, group, eps, *scalars, table, grid, params)
     text = text.compile().as_text()
     found = {op: len(re.findall(rf"\b{op}(-start)?\(", text)) for op in COLLECTIVES}
     report = dict(devices=shard.count(), collectives=found, batch=b)

@@ -2,6 +2,7 @@
 and a closed-form Q*, ε-greedy statistics, counts against a dict (with overflow),
 the mapper against scipy's KD-tree."""
 
+import dataclasses
 from collections import Counter, defaultdict
 
 import jax
@@ -90,7 +91,8 @@ def test_warm_replay_runs_backwards_so_one_pass_covers_the_trajectory():
     done[3] = True
     valid = np.ones((steps, b), bool)
     valid[2:, 1] = False
-    rec = Episodes(*(jnp.asarray(x) for x in (s, a, r, s2, done, valid, done)))
+    fields = (s, a, r, s2, done, valid, done, np.zeros_like(done))
+    rec = Episodes(*(jnp.asarray(x) for x in fields))
     q0 = qlearn.init(5, 10)
     q = np.asarray(_replay(q0, rec, jnp.float32(0.9), 1))
     want = [1 + 0.9 * (1 + 0.9 * (1 + 0.9 * 1000)), 1 + 0.9 * (1 + 0.9 * 1000)]
@@ -217,11 +219,14 @@ def test_map_states_rules():
     raw[0, 0] = 0.52  # near state 0 (rounds to 0.5)
     raw[1, 0] = -0.47  # near state 1
     raw[2, 2] = 0.9  # far from both
-    raw[3, 1] = 0.8  # within 0.5 of the goal vector
+    raw[3, 1] = 0.8  # within 0.5 of the goal vector, 0.94 from state 0: far
     raw[4, 0] = 0.5  # near state 0, but the simulator says fallen
     raw[5, 0] = 0.5  # ... collided
     out = np.array([0, 0, 0, 0, task.FALLEN, task.COLLIDED])
     sid = mapper.map_states(table, grid, jnp.asarray(raw), jnp.asarray(out))
+    assert np.asarray(sid).tolist() == [0, 1, 6, 6, 4, 5]  # far overrides goal
+    goal_first = dataclasses.replace(table, far_first=jnp.bool_(False))
+    sid = mapper.map_states(goal_first, grid, jnp.asarray(raw), jnp.asarray(out))
     assert np.asarray(sid).tolist() == [0, 1, 6, 7, 4, 5]
 
 

@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 
+import jax
 import numpy as np
 import pytest
 
@@ -28,7 +29,7 @@ def metrics(run):
     return lines
 
 
-def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg):
+def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg, sim_env):
     q = np.load(os.path.join(learned_run, "q.npy"), allow_pickle=False)
     with np.load(os.path.join(learned_run, "counts.npz"), allow_pickle=False) as z:
         s, a, s2, n = z["s"], z["a"], z["s_next"], z["n"]
@@ -36,14 +37,25 @@ def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg):
     lines = metrics(learned_run)
     assert [ln["batch"] for ln in lines] == [0, 1, 2]
     assert all(sum(ln["outcomes"].values()) == learn_cfg.batch for ln in lines)
-    assert lines[1]["epsilon"] == pytest.approx(0.15 * 0.999)
+    # ε decays per 40 episodes of the run: batches 0-2 (episodes 0-11) use 0.15.
+    assert [ln["epsilon"] for ln in lines] == pytest.approx([0.15] * 3)
     assert np.all(n >= 1) and np.all((s < q.shape[0]) & (s2 < q.shape[0]))
-    # Q moved away from its initial value only where a transition was counted; a
+    # Q moved away from its initial value only where a transition was counted or
+    # the warm start replayed the scripted path (written to Q, not counted); a
     # counted pair whose Q still reads 10 is the fixed point 1 + 0.9·10 = 10 (every
     # successor's max was 10), which is why σ reads "tried" from the counts.
+    from mjx_standup.learn import qlearn
+
+    table, grid, _ = pipe.load(os.path.join(learned_run, "states.npz"))
+    _, (ws, wa, _, wv) = loop.warm_start(
+        sim_env, learn_cfg, qlearn.init(int(table.n)), table, grid,
+        jax.random.fold_in(jax.random.PRNGKey(learn_cfg.seed), 1 << 30),
+    )  # fmt: skip
+    wv = np.asarray(wv)
+    warm = set(zip(np.asarray(ws)[wv].tolist(), np.asarray(wa)[wv].tolist()))
     changed = set(zip(*np.nonzero(q != Q_INIT)))
     counted = set(zip(s.tolist(), a.tolist()))
-    assert changed <= counted and len(changed) > 0
+    assert changed <= counted | warm and len(changed - warm) > 0
     for si, ai in counted - changed:
         nxt = s2[(s == si) & (a == ai)]
         assert np.all(q[nxt].max(axis=1) == Q_INIT)

@@ -22,6 +22,7 @@ from mjx_standup.cli.args import (
     finite,
     nonnegative,
     seed,
+    unit,
     whole,
 )
 
@@ -79,6 +80,7 @@ def cmd_statespace(args) -> int:
             chunk=args.chunk,
             prefixes=args.prefixes,
             actions=args.actions,
+            far_first=False if args.goal_first else None,
         ).items()
         if v is not None
     }
@@ -116,6 +118,13 @@ def _given(args) -> dict:
         values["joint_noise_deg"] = args.noise
     if args.step_reward is not None:
         values["rewards"] = loop.Rewards(step=args.step_reward)
+    if args.decay_every is not None:
+        values["decay_every"] = args.decay_every or None
+    if args.epsilon_action_decay is not None:
+        values["epsilon_action_decay"] = args.epsilon_action_decay
+    for name in ("record_prefix", "warm_counts"):
+        if getattr(args, name):
+            values[name] = True
     return values
 
 
@@ -167,6 +176,12 @@ def add_commands(sub) -> None:
         metavar="IDS",
         help="comma-separated increment ids to branch into (default: the preset's)",
     )
+    s.add_argument(
+        "--goal-first",
+        action="store_true",
+        help="map a state near the goal to goal even when it is far from every "
+        "stored state (the reference: far wins)",
+    )
     s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_statespace)
@@ -186,6 +201,30 @@ def add_commands(sub) -> None:
         type=finite,
         dest="step_reward",
         help="reward of an ordinary step (paper +1, the reference −1)",
+    )
+    r.add_argument(
+        "--decay-every",
+        type=whole,
+        dest="decay_every",
+        help="episodes per α/ε decay (the paper: 40); 0: once per batch",
+    )
+    r.add_argument(
+        "--epsilon-action-decay",
+        type=unit,
+        dest="epsilon_action_decay",
+        help="ε × this per chosen action too (the reference's explorer: 0.999)",
+    )
+    r.add_argument(
+        "--record-prefix",
+        action="store_true",
+        dest="record_prefix",
+        help="record the scripted prefix steps in Q and M (the reference: not)",
+    )
+    r.add_argument(
+        "--warm-counts",
+        action="store_true",
+        dest="warm_counts",
+        help="add the warm-start transitions to M (the reference: Q only)",
     )
     r.add_argument(
         "--checkpoint-every",

@@ -76,6 +76,10 @@ def _config(base, args):
         values["improve_eps"] = args.epsilon
     if getattr(args, "no_early_stop", False):
         values["early_stop"] = False
+    if getattr(args, "rescale", None) is not None:
+        values["rescale"] = args.rescale
+    if getattr(args, "strict_repair", False):
+        values["repair_ties"] = False
     cfg = dataclasses.replace(base, **values)
     cfg.validate()
     return cfg
@@ -149,13 +153,13 @@ def cmd_sweep(args) -> int:
 
     preset = presets.get(args.preset)
     faults = args.faults or preset.faults
-    for s in args.deltas:
+    schedules = args.deltas or list(preset.schedules)
+    for s in schedules:
         parse_schedule(s)
     cfg = _config(preset.monitor, args)
     for f in faults:
         _check_fault(f)
     seeds = args.seeds or preset.seeds
-    episodes = args.episodes or [None]
     run = args.run
     if run is None:
         run = os.path.join(args.out, "learn")
@@ -163,12 +167,18 @@ def cmd_sweep(args) -> int:
         _learned(run, preset)
     elif not os.path.isdir(run):
         raise UserError(f"--run {run}: no such run directory")
-    todo = scenarios(faults, args.deltas, seeds, episodes)
+    if args.episodes or args.iterations:  # the sizes asked for, for every case
+        episodes = args.episodes or [None]
+        todo = scenarios(faults, schedules, seeds, episodes)
+    else:  # each case at the preset's size for it
+        episodes = [None]
+        todo = preset.scenarios(faults, schedules, seeds)
     out = os.path.join(args.out, "monitor")
     print(
         f"sweep: {len(todo)} scenarios ({len(faults)} faults x "
-        f"{len(args.deltas)} schedules x {seeds} seeds x {len(episodes)} episode "
-        f"counts), {cfg.iterations} iterations",
+        f"{len(schedules)} schedules x {seeds} seeds x {len(episodes)} episode "
+        f"counts), up to {max(s.iterations or cfg.iterations for s in todo)} "
+        "iterations",
         file=sys.stderr,
     )
     t0 = time.perf_counter()
@@ -183,7 +193,6 @@ def cmd_demo(args) -> int:
     """The whole pipeline on a preset, from nothing (see the README)."""
     from mjx_standup import pipeline, presets
     from mjx_standup.cli.sim import print_steps, scripted_steps
-    from mjx_standup.monitor import scenarios
 
     preset = presets.get(args.preset)
     out = args.out
@@ -204,7 +213,7 @@ def cmd_demo(args) -> int:
     run = os.path.join(out, "learn")
     _learned(run, preset)
     print("\n== 3/4 check and repair of the learned policy", file=sys.stderr)
-    lm, res, path = pipeline.repair(run, mode="total", deltas=(0.2, 0.1, 0.05, 0.01))
+    lm, res, path = pipeline.repair(run, mode="total")
     unsafe = "fallen|collided|far"
     print(
         f"{run}: {lm.model.n_states} states, {lm.model.n_choices} state-action "
@@ -216,7 +225,7 @@ def cmd_demo(args) -> int:
     )
     print("\n== 4/4 runtime monitoring under faults", file=sys.stderr)
     cfg = preset.monitor
-    todo = scenarios(preset.faults, ["total"], preset.seeds)
+    todo = preset.scenarios()
     mon = os.path.join(out, "monitor")
     resume = os.path.exists(os.path.join(mon, "checkpoint.npz"))
     _monitor(run, mon, todo, cfg, resume)
@@ -243,6 +252,22 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _protocol_options(p) -> None:
+    p.add_argument(
+        "--rescale",
+        choices=["load", "iteration"],
+        help="rescale (s, a) counts above K once as they are loaded (default, the "
+        "reference) or after every iteration",
+    )
+    p.add_argument(
+        "--strict-repair",
+        action="store_true",
+        dest="strict_repair",
+        help="repair moves mass only from actions strictly worse than a_safe "
+        "(the paper: from ties too)",
+    )
+
+
 def add_commands(sub) -> None:
     m = sub.add_parser(
         "monitor", help="runtime monitoring of a learned run under a fault"
@@ -262,6 +287,7 @@ def add_commands(sub) -> None:
     m.add_argument("--epsilon", type=probability, help="ε (default 1e-6)")
     m.add_argument("--noise", type=nonnegative, help="initial joint noise, ° (2)")
     m.add_argument("--no-early-stop", action="store_true", dest="no_early_stop")
+    _protocol_options(m)
     m.add_argument("--out", help="default RUN/monitor/<scenario>")
     m.add_argument("--resume", action="store_true")
     m.add_argument("--force", action="store_true", help="replace earlier results")
@@ -272,7 +298,9 @@ def add_commands(sub) -> None:
     s.add_argument("--out", required=True, metavar="DIR")
     s.add_argument("--run", help="a learned run (default: learn in DIR/learn)")
     s.add_argument("--faults", nargs="+", help="fault names (default: the preset's)")
-    s.add_argument("--deltas", nargs="+", default=["total"], help="repair schedules")
+    s.add_argument(
+        "--deltas", nargs="+", help="repair schedules (default: the preset's)"
+    )
     s.add_argument("--seeds", type=count(1000))
     s.add_argument("--episodes", type=count(), nargs="+", help="per iteration")
     s.add_argument("--iterations", type=count(10_000))
@@ -281,6 +309,7 @@ def add_commands(sub) -> None:
     s.add_argument("--bound", type=unit)
     s.add_argument("--epsilon", type=probability)
     s.add_argument("--no-early-stop", action="store_true", dest="no_early_stop")
+    _protocol_options(s)
     s.add_argument("--resume", action="store_true")
     s.add_argument("--force", action="store_true", help="replace earlier results")
     s.set_defaults(func=cmd_sweep)

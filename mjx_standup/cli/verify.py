@@ -107,6 +107,7 @@ def _repair(model, w, unsafe, args):
         mode=args.mode,
         improve_eps=args.epsilon,
         unsafe=unsafe,
+        ties=not args.strict,
     )
 
 
@@ -123,6 +124,7 @@ def _repair_run(args) -> int:
         improve_eps=args.epsilon,
         unsafe=unsafe,
         out=args.out,
+        ties=not args.strict,
     )
     model = lm.model
     extra = {"run": args.model, "states": model.n_states, "choices": model.n_choices}
@@ -213,8 +215,8 @@ def add_commands(sub) -> None:
     r.add_argument(
         "--deltas",
         type=deltas,
-        default=(0.2, 0.1, 0.05, 0.01),
-        help="δ schedule (default: 0.2,0.1,0.05,0.01)",
+        help="δ schedule (default: 0.2,0.1,0.05,0.01 with --mode delta, 1e-6 with "
+        "--mode total)",
     )
     r.add_argument(
         "--epsilon",
@@ -223,6 +225,12 @@ def add_commands(sub) -> None:
         help="ε, the least improvement (default: %(default)s)",
     )
     r.add_argument("--mode", choices=["delta", "total"], default="delta")
+    r.add_argument(
+        "--strict",
+        action="store_true",
+        help="move mass only from actions strictly worse than a_safe (the paper: "
+        "from ties too)",
+    )
     r.add_argument(
         "--optimal",
         action="store_true",

@@ -6,13 +6,23 @@ actions from Q (all 729 increment actions), steps the MJX environment, maps the
 result, and records (s, a, r, s', done). A robot's episode ends at a terminal state
 (goal, fallen, collided, far) or at the step cap; later steps are padding. After the
 scan the batch's transitions update Q once (qlearn.update: duplicates averaged) and
-are added to the observation counts; then α and ε decay (×0.999 while > 0.1).
+are added to the observation counts.
+
+The schedule is a function of the episodes played, whatever the batch size (the
+paper's: α and ε ×0.999 per 40 episodes while > 0.1, `decay_every`): episode e of
+the run learns with α(e) and explores with ε(e) after e // 40 decays
+(`schedule`). `decay_every=None` decays once per batch instead. The reference's
+ε-greedy explorer also multiplied ε by 0.999 on every action it chose, with no
+floor: `epsilon_action_decay=0.999` (counted over the actions of earlier batches
+and the robot's own).
 
 Episodes may start from a prefix of the scripted stand-up (docs/PROTOCOL.md): robot b
-plays SCRIPTED[:i] first, with P(i) = (n − i) / (n(n+1)/2) over i = 0..n−1, and those
-steps are recorded like any other. Before learning, Q is initialised to 10 and the
-scripted trajectories (of one batch of perturbed robots) are replayed `warm_passes`
-times with α = 1, so the scripted path is known first (`warm_start`).
+plays SCRIPTED[:i] first, with P(i) = (n − i) / (n(n+1)/2) over i = 0..n−1; as in
+the reference those steps are played but not recorded in Q or the counts
+(`record_prefix=True` records them). Before learning, Q is initialised to 10 and
+the scripted trajectories (of one batch of perturbed robots) are replayed
+`warm_passes` times with α = 1, so the scripted path is known first (`warm_start`);
+as in the reference they write Q only (`warm_counts=True` adds them to the counts).
 
 Rewards are named terms: goal 1000, fallen/collided/far −100, every other step +1
 (the paper; the reference used −1: `step=-1`).
@@ -57,11 +67,16 @@ class Episodes(NamedTuple):
     done: jax.Array  # bool: the step ended the episode
     valid: jax.Array  # bool: the robot's episode was still running
     code: jax.Array  # int32 end code of the step (CAP: the episode goes on)
+    scripted: jax.Array  # bool: a scripted prefix step (not the learner's choice)
 
     @classmethod
     def empty(cls, steps: int, batch: int, xp=jnp) -> Episodes:
-        dtypes = (xp.int32, xp.int32, xp.float32, xp.int32, bool, bool, xp.int32)
+        dtypes = (xp.int32, xp.int32, xp.float32, xp.int32, bool, bool, xp.int32, bool)
         return cls(*(xp.zeros((steps, batch), dt) for dt in dtypes))
+
+    def learned(self, record_prefix: bool = False):
+        """[T, B] bool: the steps that update Q and the counts."""
+        return self.valid if record_prefix else self.valid & ~self.scripted
 
     def map(self, f) -> Episodes:
         """Apply f to every field."""
@@ -92,6 +107,15 @@ class LearnConfig:
     gamma: float = 0.9
     epsilon: float = 0.15
     rewards: Rewards = dataclasses.field(default_factory=Rewards)
+    # The schedule (module docstring): decays every `decay_every` episodes (None:
+    # every batch) by `decay` while above `floor`; ε also ×`epsilon_action_decay`
+    # per chosen action (the reference's explorer: 0.999; 1: off).
+    decay_every: int | None = 40
+    decay: float = 0.999
+    floor: float = 0.1
+    epsilon_action_decay: float = 1.0
+    record_prefix: bool = False  # record the scripted prefix steps (reference: no)
+    warm_counts: bool = False  # add the warm-start transitions to M (reference: no)
 
     def validate(self) -> None:
         for name in (
@@ -111,6 +135,26 @@ class LearnConfig:
         for name, v in dataclasses.asdict(self.rewards).items():
             if not math.isfinite(v):
                 raise ValueError(f"the {name} reward must be a finite number, got {v}")
+        if self.decay_every is not None and self.decay_every < 1:
+            raise ValueError(f"decay_every must be ≥ 1, got {self.decay_every}")
+        if not (0 < self.decay <= 1 and 0 <= self.floor < 1):
+            raise ValueError("need 0 < decay ≤ 1 and 0 ≤ floor < 1")
+        if not 0 < self.epsilon_action_decay <= 1:
+            raise ValueError("epsilon_action_decay must be in (0, 1]")
+
+    def schedule(self, batch_index: int, actions_before: int = 0):
+        """(α [B], ε [B]) of the episodes of batch `batch_index`: episode
+        e = batch_index·B + b after e // decay_every decays (or batch_index with
+        decay_every None), ε also × epsilon_action_decay^actions_before."""
+        e = batch_index * self.batch + np.arange(self.batch)
+        k = e // self.decay_every if self.decay_every else np.full(e.shape, batch_index)
+        alpha = qlearn.decayed(self.alpha, self.decay, self.floor, k)
+        eps = qlearn.decayed(self.epsilon, self.decay, self.floor, k)
+        if self.epsilon_action_decay < 1:
+            eps = (eps * self.epsilon_action_decay ** float(actions_before)).astype(
+                np.float32
+            )
+        return alpha, eps
 
     @property
     def n_batches(self) -> int:
@@ -161,17 +205,19 @@ def _streams(keys, start_mode):
     return k_reset, k_act, start
 
 
-def _choose(values, group, sid, k_act, t, epsilon, sample_mode, start):
+def _choose(values, group, sid, k_act, t, epsilon, sample_mode, start, action_decay):
     """The actions [B] of step t: the scripted step while t < start, else ε-greedy
-    on the rows (sample_mode 0; the reset action excluded) or a draw from them
-    (sample_mode 1: rows are σ)."""
+    on the rows (sample_mode 0; the reset action excluded; robot b explores with
+    ε[b]·action_decay^(t − start)) or a draw from them (sample_mode 1: rows are σ)."""
     scripted = jnp.asarray(SCRIPTED, jnp.int32)
     rows = values[group, sid]
     allowed = jnp.ones(rows.shape, bool).at[:, C.RESET_ACTION].set(False)
     k_t = jax.vmap(lambda k: jax.random.fold_in(k, t))(k_act)
+    own = jnp.maximum(t - start, 0).astype(jnp.float32)
+    eps = epsilon * jnp.power(action_decay, own)
     greedy = jax.vmap(
-        lambda k, r, m: qlearn.epsilon_greedy(k, r[None], epsilon, m[None])[0]
-    )(k_t, rows, allowed)
+        lambda k, r, m, e: qlearn.epsilon_greedy(k, r[None], e, m[None])[0]
+    )(k_t, rows, allowed, eps)
     logp = jnp.log(jnp.maximum(rows, 0.0))
     sampled = jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
     chosen = jnp.where(sample_mode == 1, sampled, greedy)
@@ -186,7 +232,8 @@ def _ending(a, sid2, table, rewards):
 
 @functools.lru_cache(maxsize=8)
 def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
-    """Jitted: (keys, values, group, ε, modes, table, grid, params) -> [T, B] records.
+    """Jitted: (keys, values, group, ε [B], modes, ε decay, table, grid, params) ->
+    the [T, B] `Episodes` record.
 
     One program serves learning and monitoring. Robot b uses its own key (reset,
     prefix draw, action draws), its own EnvParams (faults and perturbations per
@@ -205,7 +252,8 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     reset = jax.vmap(env.reset)
     step = jax.vmap(env.step)
 
-    def run(keys, values, group, epsilon, sample_mode, start_mode, table, grid, params):
+    def run(keys, values, group, epsilon, sample_mode, start_mode, action_decay,
+            table, grid, params):  # fmt: skip
         k_reset, k_act, start = _streams(keys, start_mode)
         state = reset(k_reset, params)
         sid = map_states(table, grid, state.obs, state.outcome)
@@ -214,12 +262,15 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
 
         def body(carry):
             state, sid, alive, t, rec = carry
-            a = _choose(values, group, sid, k_act, t, epsilon, sample_mode, start)
+            a = _choose(
+                values, group, sid, k_act, t, epsilon, sample_mode, start,
+                action_decay,
+            )  # fmt: skip
             nxt = step(state, a, params)
             sid2 = map_states(table, grid, nxt.obs, nxt.outcome)
             code, r = _ending(a, sid2, table, rewards)
             done = code != CAP
-            row = Episodes(sid, a, r, sid2, done, alive, code)
+            row = Episodes(sid, a, r, sid2, done, alive, code, t < start)
             rec = Episodes(*(buf.at[t].set(x) for buf, x in zip(rec, row)))
             return nxt, sid2, alive & ~done, t + 1, rec
 
@@ -232,7 +283,7 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
         return carry[4]
 
     robots, shared = P(shard.AXIS), P()
-    in_specs = (robots, shared, robots) + (shared,) * 5 + (robots,)
+    in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots,)
     return shard.program(run, mesh, in_specs, P(None, shard.AXIS))
 
 
@@ -257,9 +308,11 @@ def play(
     epsilon=0.0,
     sample_mode: int = 0,
     start_mode: int = 0,
+    action_decay: float = 1.0,
 ):
     """The `Episodes` record ([T, B] per field) of B robots: keys [B], values
-    [G, S, 730], group [B], params per robot (`per_robot`).
+    [G, S, 730], group [B], params per robot (`per_robot`), ε one number or one
+    per robot.
 
     The robots run in chunks of `chunk_size(B)` rounded up to a multiple of the
     device count (every chunk padded to that size, so one compiled program serves
@@ -267,23 +320,24 @@ def play(
     robot's episode depends only on its own key and params, so neither chunking
     nor sharding changes a result.
     """
+    batch = int(jnp.shape(group)[0])
+    eps = jnp.broadcast_to(jnp.asarray(epsilon, jnp.float32), (batch,))
     if getattr(env, "backend", "mjx") == "mujoco":
         return _play_c(
             env, keys, values, group, params, table, grid, max_steps, rewards,
-            epsilon, sample_mode, start_mode,
+            eps, sample_mode, start_mode, action_decay,
         )  # fmt: skip
-    batch = int(jnp.shape(group)[0])
     size = shard.padded(chunk_size(batch))
     fn = _episode_fn(env, max_steps, rewards, shard.mesh())
     group = jnp.asarray(group, jnp.int32)
-    scalars = (jnp.float32(epsilon), jnp.int32(sample_mode), jnp.int32(start_mode))
+    scalars = (jnp.int32(sample_mode), jnp.int32(start_mode), jnp.float32(action_decay))
     shared = shard.put_replicated((values, table, grid))
     parts = []
     for lo in range(0, batch, size):
         idx = jnp.minimum(jnp.arange(lo, lo + size), batch - 1)  # pad: repeat last
         p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
-        k, g, p = shard.put_batch((keys[idx], group[idx], p))
-        out = fn(k, shared[0], g, *scalars, *shared[1:], p)
+        k, g, e, p = shard.put_batch((keys[idx], group[idx], eps[idx], p))
+        out = fn(k, shared[0], g, e, *scalars, *shared[1:], p)
         parts.append(out)
     if len(parts) == 1 and size == batch:
         rec = Episodes(*parts[0])
@@ -321,7 +375,7 @@ def _c_map(table, grid, obs, outcome, a, rewards):
 
 
 def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
-            epsilon, sample_mode, start_mode):  # fmt: skip
+            epsilon, sample_mode, start_mode, action_decay):  # fmt: skip
     """`play` on the MuJoCo C backend (`sim.cpu_batch.CpuEnv`): the physics of all
     robots in one `CpuBatch`, the same key streams, action choices, mapping and
     rewards as the MJX program (shared functions, jitted on the host), stepping
@@ -338,11 +392,13 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     sid = map_states(table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome))
     alive = np.ones(batch, bool)
     rec = Episodes.empty(max_steps, batch, xp=np)
-    eps, mode = jnp.float32(epsilon), jnp.int32(sample_mode)
+    eps, mode = jnp.asarray(epsilon, jnp.float32), jnp.int32(sample_mode)
+    decay = jnp.float32(action_decay)
+    start_h = np.asarray(start)
     for t in range(max_steps):
         if not alive.any():
             break
-        a = _c_choose(values, group, sid, k_act, jnp.int32(t), eps, mode, start)
+        a = _c_choose(values, group, sid, k_act, jnp.int32(t), eps, mode, start, decay)
         a_host = np.asarray(a)
         sim.step(a_host, active=alive)
         sid2, code, r = _c_map(
@@ -352,7 +408,7 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
         done = code_h != CAP
         row = Episodes(
             np.asarray(sid), a_host, np.asarray(r), np.asarray(sid2), done, alive,
-            code_h,
+            code_h, t < start_h,
         )  # fmt: skip
         for buf, x in zip(rec, row):
             buf[t] = x
@@ -376,7 +432,7 @@ def chunk_size(batch: int) -> int:
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
-    """The `Episodes` record of one batch ([T, B] per field)."""
+    """The `Episodes` record of one batch ([T, B] per field); ε one number or [B]."""
     params = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
     if start_mode is None:
         start_mode = 1 if cfg.prefix_starts else 0
@@ -392,6 +448,7 @@ def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=N
         rewards=cfg.rewards,
         epsilon=epsilon,
         start_mode=start_mode,
+        action_decay=cfg.epsilon_action_decay,
     )
 
 
@@ -409,18 +466,27 @@ def episode_summary(rec: Episodes) -> dict:
     return dict(outcomes=counts, mean_return=float(ret.mean()))
 
 
-@jax.jit
-def _apply(q, rec: Episodes, alpha, gamma):
+@functools.partial(jax.jit, static_argnames=("record_prefix",))
+def _apply(q, rec: Episodes, alpha, gamma, record_prefix: bool = False):
+    """Q after the batch: every learned step with its episode's α (alpha [B])."""
+    mask = rec.learned(record_prefix).reshape(-1)
+    a_t = jnp.broadcast_to(alpha[None, :], rec.s.shape).reshape(-1)
     e = rec.map(lambda x: x.reshape(-1))
-    return qlearn.update(q, e.s, e.a, e.r, e.s_next, e.done, alpha, gamma, e.valid)
+    return qlearn.update(q, e.s, e.a, e.r, e.s_next, e.done, a_t, gamma, mask)
 
 
-def learn_batch(env, cfg, key, q, counts: M.Counts, qp: qlearn.QParams, table, grid):
-    """One batch: play, update Q, add counts, decay the schedule."""
-    rec = play_batch(env, cfg, key, q, qp.epsilon, table, grid)
-    q = _apply(q, rec, qp.alpha, qp.gamma)
-    counts = M.add(counts, rec.s, rec.a, rec.s_next, rec.valid.astype(jnp.float32))
-    return q, counts, qp.decayed(), episode_summary(rec)
+def learn_batch(env, cfg: LearnConfig, key, q, counts: M.Counts, table, grid,
+                batch_index: int, actions_before: int = 0):  # fmt: skip
+    """One batch (the `batch_index`-th of the run, after `actions_before` chosen
+    actions): play with ε of each episode, update Q with its α, add the counts.
+    Returns (Q, counts, summary, actions chosen in this batch, (α, ε) [B])."""
+    alpha, eps = cfg.schedule(batch_index, actions_before)
+    rec = play_batch(env, cfg, key, q, jnp.asarray(eps), table, grid)
+    q = _apply(q, rec, jnp.asarray(alpha), jnp.float32(cfg.gamma), cfg.record_prefix)
+    mask = rec.learned(cfg.record_prefix)
+    counts = M.add(counts, rec.s, rec.a, rec.s_next, mask.astype(jnp.float32))
+    chosen = int(np.sum(np.asarray(rec.valid & ~rec.scripted)))
+    return q, counts, episode_summary(rec), chosen, (alpha, eps)
 
 
 @functools.partial(jax.jit, static_argnames=("passes",))

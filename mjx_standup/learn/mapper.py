@@ -62,9 +62,14 @@ class StateTable:
     goal: jax.Array  # [] int32
     goal_vector: jax.Array  # [D] float32, the goal state's (discretized) vector
     ordinary: jax.Array  # [C] bool, rows that the nearest-state search may return
+    # [] bool, the mapping's precedence: far overrides goal (the reference's rule,
+    # True) or goal overrides far (False; see `map_states`)
+    far_first: jax.Array = dataclasses.field(default_factory=lambda: jnp.bool_(True))
 
     @classmethod
-    def build(cls, vectors, special, goal_vector, capacity=None) -> StateTable:
+    def build(
+        cls, vectors, special, goal_vector, capacity=None, far_first: bool = True
+    ) -> StateTable:
         """A table of the rows `vectors` [n, D] (room for `capacity` rows), whose
         rows `special` = (fallen, collided, far, goal) are not searched."""
         vectors = np.asarray(vectors, np.float32)
@@ -84,6 +89,7 @@ class StateTable:
             goal=goal,
             goal_vector=jnp.asarray(goal_vector, jnp.float32),
             ordinary=jnp.asarray(ordinary),
+            far_first=jnp.bool_(far_first),
         )
 
 
@@ -140,16 +146,28 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
 
 @jax.jit
 def map_states(table: StateTable, grid: Grid, raw, outcome=None):
-    """State ids [B] for raw observations [B, D] and simulator outcomes [B]."""
+    """State ids [B] for raw observations [B, D] and simulator outcomes [B].
+
+    The nearest stored state; `far` when it is farther than FAR_DISTANCE (or the
+    simulation went unstable); `goal` within GOAL_DISTANCE of the goal vector (or
+    when the simulator's standing test says goal: the episode ends there in the
+    simulator). With `table.far_first` (the reference) far overrides goal,
+    otherwise goal overrides far. The simulator's fallen, then collided, override
+    both."""
     x = grid.discretize(raw)
     usable = table.ordinary & (jnp.arange(table.vectors.shape[0]) < table.n)
     idx, dist = nearest(table.vectors, usable, x)
     to_goal = jnp.sqrt(jnp.sum((x - table.goal_vector) ** 2, axis=1))
-    sid = jnp.where(dist > FAR_DISTANCE, table.far, idx)
-    sid = jnp.where(to_goal < GOAL_DISTANCE, table.goal, sid)
+    is_far = dist > FAR_DISTANCE
+    is_goal = to_goal < GOAL_DISTANCE
     if outcome is not None:
-        sid = jnp.where(outcome == task.UNSTABLE, table.far, sid)
-        sid = jnp.where(outcome == task.GOAL, table.goal, sid)
+        unstable = outcome == task.UNSTABLE  # a broken simulation is never goal
+        is_far = is_far | unstable
+        is_goal = (is_goal & ~unstable) | (outcome == task.GOAL)
+    goal_wins = is_goal & ~(is_far & table.far_first)
+    sid = jnp.where(is_far, table.far, idx)
+    sid = jnp.where(goal_wins, table.goal, sid)
+    if outcome is not None:
         sid = jnp.where(outcome == task.COLLIDED, table.collided, sid)
         sid = jnp.where(outcome == task.FALLEN, table.fallen, sid)
     return sid.astype(jnp.int32)

@@ -49,6 +49,9 @@ class PipeConfig:
     margin: float = 0.1  # added to both bounds of every dimension
     chunk: int = 8192
     seed: int = 0
+    # The mapping's precedence, stored with the states: far overrides goal (the
+    # reference's rule) or, False, goal overrides far (mapper.map_states).
+    far_first: bool = True
 
     def action_ids(self) -> np.ndarray:
         if self.actions is None:
@@ -211,7 +214,9 @@ def _build(cfg, env, init_obs, obs_out, keep_out, t0) -> Pipe:
     n_ord = uniq.shape[0]
     vectors = np.concatenate([uniq, np.zeros((4, uniq.shape[1]), np.float32)])
     vectors[n_ord + 3] = goal_vec
-    table = StateTable.build(vectors, range(n_ord, n_ord + 4), goal_vec)
+    table = StateTable.build(
+        vectors, range(n_ord, n_ord + 4), goal_vec, far_first=cfg.far_first
+    )
     return Pipe(
         table=table,
         grid=grid,
@@ -263,6 +268,7 @@ def save(pipe: Pipe, path) -> None:
         hi=np.asarray(pipe.grid.hi),
         cells=np.asarray(pipe.grid.cells),
         goal_vector=np.asarray(t.goal_vector),
+        far_first=np.bool_(t.far_first),
     )
     files.save_npz(path, **arrays)
 
@@ -279,7 +285,11 @@ def load(path, capacity: int | None = None) -> tuple[StateTable, Grid, int]:
     state vectors."""
     z = files.load_npz(path, required=STATE_FIELDS)
     _check_states(path, z)
-    table = StateTable.build(z["vectors"], z["special"], z["goal_vector"], capacity)
+    # Files written before the precedence was stored had goal overriding far.
+    far_first = bool(z["far_first"]) if "far_first" in z else False
+    table = StateTable.build(
+        z["vectors"], z["special"], z["goal_vector"], capacity, far_first=far_first
+    )
     grid = Grid(jnp.asarray(z["lo"]), jnp.asarray(z["hi"]), jnp.asarray(z["cells"]))
     return table, grid, int(z["init"])
 

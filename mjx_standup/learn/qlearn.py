@@ -1,15 +1,18 @@
 """Tabular ε-greedy Q-learning on a dense Q [S, 730], as pure init/update functions.
 
 Rules of the reference (docs/PROTOCOL.md, "Q-learning"): Q starts at a constant
-(10); α = 0.5 decays ×0.999 per batch while above 0.1; ε = 0.15 likewise;
-γ = 0.9. Everything one may sweep lives in `QParams` (a pytree), nothing in
-globals.
+(10); α = 0.5 decays ×0.999 per decay step while above 0.1; ε = 0.15 likewise;
+γ = 0.9 (`decayed`: the value after k decay steps, in closed form).
+Everything one may sweep lives in `QParams` (a pytree), nothing in globals.
 
 A batch of B transitions (s, a, r, s', done) updates Q in one step. Duplicate
 (s, a) pairs inside one batch are **averaged**: every occurrence computes its target
 r + γ·(1 − done)·max_a' Q(s', a') from the Q of before the batch, and
 
-    Q(s, a) ← (1 − α)·Q(s, a) + α·mean(targets of that (s, a) in the batch).
+    Q(s, a) ← Q(s, a) + mean over the occurrences of α_i·(target_i − Q(s, a)),
+
+which with one α for all is (1 − α)·Q(s, a) + α·mean(targets); α may differ per
+transition (the learning rate of the episode it belongs to).
 
 So the result does not depend on the order of the robots in a batch (sequential
 semantics would), and a batch of distinct pairs is exactly B sequential updates.
@@ -19,9 +22,11 @@ Padding rows (valid = False) change nothing.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Q_INIT = 10.0
 
@@ -71,6 +76,22 @@ class QParams:
         )
 
 
+def decayed(start: float, factor: float, floor: float, k) -> np.ndarray:
+    """The value after k decay steps (k an int or an array) of the reference's
+    "×factor while > floor": it decays until it first drops to or below the
+    floor, then stays; start·factor^min(k, K) in float64, returned as float32."""
+    k = np.asarray(k, np.float64)
+    if start <= floor or factor >= 1:
+        return np.full(k.shape, start, np.float32)
+    # The k-th decay happens while the value before it is > floor.
+    K = math.floor(math.log(floor / start) / math.log(factor)) + 1
+    while K > 0 and start * factor ** (K - 1) <= floor:  # guard rounding
+        K -= 1
+    while start * factor**K > floor:
+        K += 1
+    return (start * factor ** np.minimum(k, K)).astype(np.float32)
+
+
 def init(n_states: int, n_actions: int = 730, value: float = Q_INIT) -> jax.Array:
     """Q [S, A] float32, constant."""
     return jnp.full((n_states, n_actions), value, jnp.float32)
@@ -78,17 +99,19 @@ def init(n_states: int, n_actions: int = 730, value: float = Q_INIT) -> jax.Arra
 
 @jax.jit
 def update(q, s, a, r, s_next, done, alpha, gamma, valid=None):
-    """Q after one batch of transitions ([B] each), duplicates averaged."""
+    """Q after one batch of transitions ([B] each), duplicates averaged; α is one
+    number or one per transition."""
     n_states, n_actions = q.shape
     valid = jnp.ones(s.shape, bool) if valid is None else valid
+    alpha = jnp.broadcast_to(jnp.asarray(alpha, q.dtype), s.shape)
     target = r + gamma * jnp.where(done, 0.0, jnp.max(q[s_next], axis=1))
     flat = jnp.where(valid, s * n_actions + a, n_states * n_actions)  # OOB: dropped
     size = n_states * n_actions
-    sums = jnp.zeros(size, q.dtype).at[flat].add(target, mode="drop")
     hits = jnp.zeros(size, q.dtype).at[flat].add(1.0, mode="drop")
-    mean = sums / jnp.maximum(hits, 1.0)
+    a_sum = jnp.zeros(size, q.dtype).at[flat].add(alpha, mode="drop")
+    at_sum = jnp.zeros(size, q.dtype).at[flat].add(alpha * target, mode="drop")
     qf = q.reshape(-1)
-    qf = jnp.where(hits > 0, (1 - alpha) * qf + alpha * mean, qf)
+    qf = jnp.where(hits > 0, qf + (at_sum - a_sum * qf) / jnp.maximum(hits, 1.0), qf)
     return qf.reshape(q.shape)
 
 

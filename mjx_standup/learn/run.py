@@ -59,11 +59,11 @@ def config_from_dict(d: dict) -> loop.LearnConfig:
     return loop.LearnConfig(**d)
 
 
-def _save_checkpoint(run, batch, q, counts: M.Counts, qp: qlearn.QParams):
+def _save_checkpoint(run, batch, q, counts: M.Counts, actions: int):
     q = np.asarray(q)
     arrays = dict(batch=np.int64(batch), q=q)
     arrays.update(counts.table_arrays())
-    arrays.update(alpha=np.float64(qp.alpha), epsilon=np.float64(qp.epsilon))
+    arrays.update(actions=np.int64(actions))
     files.write_with(os.path.join(run, "q.npy"), lambda f: np.save(f, q))
     files.save_counts(
         os.path.join(run, "counts.npz"), counts.arrays(), float(counts.overflow)
@@ -72,7 +72,7 @@ def _save_checkpoint(run, batch, q, counts: M.Counts, qp: qlearn.QParams):
 
 
 CHECKPOINT_FIELDS = ("batch", "q", "key_sa", "key_next", "n", "size", "overflow",
-                     "alpha", "epsilon")  # fmt: skip
+                     "actions")  # fmt: skip
 
 
 def _load_checkpoint(run, cfg: loop.LearnConfig, n_states: int):
@@ -80,12 +80,7 @@ def _load_checkpoint(run, cfg: loop.LearnConfig, n_states: int):
     z = files.load_npz(path, required=CHECKPOINT_FIELDS)
     _check_checkpoint(path, z, cfg, n_states)
     counts = M.Counts.from_table_arrays(z)
-    qp = dataclasses.replace(
-        cfg.q_params(),
-        alpha=jnp.float32(z["alpha"]),
-        epsilon=jnp.float32(z["epsilon"]),
-    )
-    return int(z["batch"]), jnp.asarray(z["q"]), counts, qp
+    return int(z["batch"]), jnp.asarray(z["q"]), counts, int(z["actions"])
 
 
 def _check_checkpoint(path, z, cfg, n_states) -> None:
@@ -115,9 +110,14 @@ def _check_checkpoint(path, z, cfg, n_states) -> None:
         and np.all(np.isfinite(n)) and n.min() >= 0
     ):  # fmt: skip
         bad("the counts table holds ids out of range or non-finite counts")
-    for name in ("alpha", "epsilon", "overflow"):
-        if z[name].shape != () or not np.isfinite(z[name]):
-            bad(f"{name} must be one finite number")
+    if z["overflow"].shape != () or not np.isfinite(z["overflow"]):
+        bad("overflow must be one finite number")
+    if (
+        z["actions"].shape != ()
+        or z["actions"].dtype.kind not in "iu"
+        or int(z["actions"]) < 0
+    ):
+        bad("actions must be one whole number ≥ 0")
 
 
 def _trim_metrics(path, batches):
@@ -194,7 +194,7 @@ def learn(
 
         env = make_env()
     if resume:
-        done, q, counts, qp = _load_checkpoint(run, cfg, int(table.n))
+        done, q, counts, actions = _load_checkpoint(run, cfg, int(table.n))
         _trim_metrics(metrics, done)
     else:
         meta = files.load_json(cfg_path) if os.path.exists(cfg_path) else {}
@@ -211,12 +211,11 @@ def learn(
         q, (s, a, s2, valid) = loop.warm_start(
             env, cfg, q, table, grid, jax.random.fold_in(key, 1 << 30)
         )
-        counts = M.add(
-            M.Counts.empty(cfg.counts_capacity), s, a, s2, valid.astype(jnp.float32)
-        )
-        qp = cfg.q_params()
-        done = 0
-        _save_checkpoint(run, done, q, counts, qp)
+        counts = M.Counts.empty(cfg.counts_capacity)
+        if cfg.warm_counts:
+            counts = M.add(counts, s, a, s2, valid.astype(jnp.float32))
+        done = actions = 0
+        _save_checkpoint(run, done, q, counts, actions)
         if os.path.exists(metrics):
             os.remove(metrics)
     base = jax.random.PRNGKey(cfg.seed)
@@ -225,29 +224,33 @@ def learn(
     this_call = 0
     while done < total and (stop_after is None or this_call < stop_after):
         t0 = time.perf_counter()
-        q, counts, qp_next, summary = loop.learn_batch(
-            env, cfg, jax.random.fold_in(base, done), q, counts, qp, table, grid
-        )
+        q, counts, summary, chosen, (alpha, eps) = loop.learn_batch(
+            env, cfg, jax.random.fold_in(base, done), q, counts, table, grid,
+            done, actions,
+        )  # fmt: skip
         jax.block_until_ready(q)
+        actions += chosen
         seconds = time.perf_counter() - t0
         line = dict(
             batch=done,
             episodes=(done + 1) * cfg.batch,
-            epsilon=float(qp.epsilon),
-            alpha=float(qp.alpha),
+            epsilon=float(eps[0]),
+            alpha=float(alpha[0]),
+            epsilon_last=float(eps[-1]),
+            alpha_last=float(alpha[-1]),
+            actions=actions,
             **summary,
             episodes_per_s=cfg.batch / seconds,
             counts_rows=int(counts.size),
             counts_overflow=float(counts.overflow),
         )
-        qp = qp_next
         with open(metrics, "a") as f:
             f.write(json.dumps(line) + "\n")
         done += 1
         this_call += 1
         last = line
         if done % cfg.checkpoint_every == 0 or done == total:
-            _save_checkpoint(run, done, q, counts, qp)
+            _save_checkpoint(run, done, q, counts, actions)
         if progress is not None:
             progress(done, total, line)
     return dict(batches=done, total=total, last=last, init=init)

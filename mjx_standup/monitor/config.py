@@ -64,8 +64,15 @@ class MonitorParams:
     improve_eps: float = 1e-6  # ε
     joint_noise_deg: float = 2.0  # initial joint noise of every episode
     rescale_k: float = RESCALE_K
+    # When (s, a) totals above K are rescaled to K: "load" (the reference: once,
+    # the learned counts as the monitor loads them) or "iteration" (after every
+    # iteration, the new evidence included).
+    rescale: str = "load"
     precision: float = 1e-6  # certified error of every check
     early_stop: bool = True
+    # Repair moves mass from actions as good as a_safe too (the paper's rule);
+    # False: only from strictly worse ones.
+    repair_ties: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +106,10 @@ class MonitorConfig(MonitorShape, MonitorParams):
                 )
         if self.tau < 0 or self.joint_noise_deg < 0 or self.rescale_k <= 0:
             raise MonitorError("need τ ≥ 0, joint noise ≥ 0 and K > 0")
+        if self.rescale not in ("load", "iteration"):
+            raise MonitorError(
+                f"rescale must be 'load' or 'iteration', got {self.rescale!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,13 +149,15 @@ class Scenario:
     schedule: str = "total"
     seed: int = 0
     episodes: int | None = None  # None: MonitorConfig.episodes
+    iterations: int | None = None  # None: MonitorConfig.iterations
 
     @property
     def slug(self) -> str:
         f = re.sub(r"[^A-Za-z0-9._-]+", "-", self.fault).strip("-")
         s = re.sub(r"[^A-Za-z0-9._-]+", "-", self.schedule).strip("-")
         e = "" if self.episodes is None else f"__ep{self.episodes}"
-        return f"{f}__{s}__seed{self.seed}{e}"
+        i = "" if self.iterations is None else f"__it{self.iterations}"
+        return f"{f}__{s}__seed{self.seed}{e}{i}"
 
 
 def scenarios(faults, schedules, seeds: int, episodes=(None,)) -> list[Scenario]:

@@ -11,8 +11,10 @@ Every iteration, for each scenario still running (`monitor.config.Scenario`):
 3. then all scenarios' episodes run as one batch in one compiled program (the
    fault and perturbations are per-robot data, σ a [G, S, 730] table indexed by
    scenario), each robot sampling its actions from its scenario's repaired σ;
-4. each scenario's observed transitions are added to its counts, whose (s, a)
-   totals above K = 1000 are rescaled to K, and its terminal outcomes recorded.
+4. each scenario's observed transitions are added to its counts and its terminal
+   outcomes recorded. (s, a) totals above K = 1000 are rescaled to K once, when
+   the learned counts are loaded (the reference), or after every iteration
+   (`MonitorConfig.rescale="iteration"`).
 
 Iteration 0 takes σ from the learned Q (softmax, τ = 10, over the actions the
 counts show were tried); later iterations start from the last repaired σ.
@@ -132,6 +134,7 @@ class _Monitor:
         self.scenarios = scenarios
         self.specs = [r[0] for r in resolved]
         self.episodes = [s.episodes or cfg.episodes for s in scenarios]
+        self.iterations = [s.iterations or cfg.iterations for s in scenarios]
         if env is None:
             from mjx_standup.sim.cpu_batch import make_env
 
@@ -181,10 +184,12 @@ class _Monitor:
         files.write_json(self.cfg_path, meta)
         for f in self.files:
             f.clear()
-        extra = self.cfg.iterations * sum(self.episodes) * self.cfg.max_steps
+        extra = max(self.iterations) * sum(self.episodes) * self.cfg.max_steps
         cap = _capacity(self.learned.counts[0].size, extra)
         s, a, s2, n = self.learned.counts
         base = M.add(M.Counts.empty(cap), s, a, s2, np.asarray(n, np.float32))
+        if self.cfg.rescale == "load":
+            base = M.rescale(base, self.cfg.rescale_k)
         k = len(self.scenarios)
         return _State(0, [self.sigma0] * k, [base] * k, [int(Stop.RUNNING)] * k)
 
@@ -221,6 +226,7 @@ class _Monitor:
             deltas=schedule.deltas,
             improve_eps=cfg.improve_eps,
             mode=schedule.mode.value,
+            ties=cfg.repair_ties,
         )
         after, total_af = readings(model, rep.weights, cfg.precision)
         row = Row(
@@ -258,18 +264,19 @@ class _Monitor:
             start_mode=0,
         )
 
-    def stop_reason(self, it: int, row: Row) -> Stop:
+    def stop_reason(self, g: int, it: int, row: Row) -> Stop:
         cfg = self.cfg
         if cfg.early_stop and row.total <= cfg.bound:
             return Stop.BOUND
         if cfg.early_stop and it >= 1 and row.total - row.total_af < cfg.improve_eps:
             return Stop.CONVERGED
-        if it + 1 >= cfg.iterations:
+        if it + 1 >= self.iterations[g]:
             return Stop.ITERATIONS
         return Stop.RUNNING
 
     def iteration(self, st: _State, status, progress) -> None:
         it, cfg, n = st.done, self.cfg, len(self.scenarios)
+        total_its = max(self.iterations)
         t0 = time.perf_counter()
         checked: dict[int, _Checked] = {}
         for g, sc in enumerate(self.scenarios):
@@ -277,12 +284,12 @@ class _Monitor:
                 continue
             if status is not None:
                 status(
-                    f"iteration {it + 1}/{cfg.iterations}: check and repair "
+                    f"iteration {it + 1}/{total_its}: check and repair "
                     f"{g + 1}/{n} ({sc.fault})"
                 )
             checked[g] = self.check_and_repair(g, it, st.policies[g], st.counts[g])
         if status is not None:
-            status(f"iteration {it + 1}/{cfg.iterations}: {self.group.size} episodes")
+            status(f"iteration {it + 1}/{total_its}: {self.group.size} episodes")
         playing = [checked[g].repaired if g in checked else p for g, p in
                    enumerate(st.policies)]  # fmt: skip
         rec = self.play(it, playing)
@@ -293,9 +300,9 @@ class _Monitor:
             cols = self.group == g
             summary = L.episode_summary(rec_np.map(lambda x, c=cols: x[:, c]))
             weight = jnp.asarray(observed & cols[None, :], jnp.float32)
-            st.counts[g] = M.rescale(
-                M.add(st.counts[g], rec.s, rec.a, rec.s_next, weight), cfg.rescale_k
-            )
+            st.counts[g] = M.add(st.counts[g], rec.s, rec.a, rec.s_next, weight)
+            if cfg.rescale == "iteration":
+                st.counts[g] = M.rescale(st.counts[g], cfg.rescale_k)
             st.policies[g] = c.repaired
             out = summary["outcomes"]
             row = dataclasses.replace(
@@ -305,7 +312,7 @@ class _Monitor:
                 reset=out["reset"],
                 seconds=seconds,
             )
-            reason = self.stop_reason(it, row)
+            reason = self.stop_reason(g, it, row)
             c.extra.update(
                 scenario=self.scenarios[g].slug,
                 spec=self.specs[g],
@@ -359,7 +366,7 @@ def monitor(
     m = _Monitor(run, out, scenarios, cfg, env)
     st = m.start(resume, force)
     this_call = 0
-    while st.done < cfg.iterations and any(r == Stop.RUNNING for r in st.reasons):
+    while st.done < max(m.iterations) and any(r == Stop.RUNNING for r in st.reasons):
         if stop_after is not None and this_call >= stop_after:
             break
         m.iteration(st, status, progress)

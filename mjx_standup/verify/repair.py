@@ -7,7 +7,8 @@ state with at least two possible actions (choices with σ > 0) find
 a_safe = argmin_a Σ_s' P(s' | s, a)·x(s') and move mass to it:
 
 - `mode="delta"` (the paper; the reference's DeltaRepairer): every other action
-  with σ > δ gives δ to a_safe. δ walks the schedule (0.2, 0.1, 0.05, 0.01) and
+  with σ > δ gives δ to a_safe, those as good as a_safe included (`ties=False`:
+  only strictly worse ones). δ walks the schedule (0.2, 0.1, 0.05, 0.01) and
   moves to the next value when the improvement of x(init) is < ε or nothing changed.
 - `mode="total"` (the reference's TotalRepairer, used by its monitor): every other
   action keeps only δ (1e-6), the rest goes to a_safe; stop when improvement < ε.
@@ -131,8 +132,10 @@ def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
     return (lo + up) / 2, up, v
 
 
-def _repair_step(pm, w, x, delta, repairable, total):
-    """One greedy sweep: move mass to a_safe in every repairable state."""
+def _repair_step(pm, w, x, delta, repairable, total, ties=True):
+    """One greedy sweep: move mass to a_safe in every repairable state, from every
+    other action with σ > δ (`ties`: those as good as a_safe too, the paper's and
+    the reference's rule) or only from strictly worse ones."""
     u_c = jax.ops.segment_sum(
         pm.ep * x[pm.en], pm.ec, num_segments=pm.c_pad, indices_are_sorted=True
     )
@@ -145,8 +148,8 @@ def _repair_step(pm, w, x, delta, repairable, total):
     safe = jax.ops.segment_min(jnp.where(is_best, idx, pm.c_pad), pm.cs, pm.n_pad)
     is_safe = idx == safe[pm.cs]
     can = repairable[pm.cs] & live & ~is_safe & (w > delta)
-    # Strictly worse actions only: ties with a_safe are left alone.
-    can = can & (u_c > best[pm.cs])
+    if not ties:  # strictly worse actions only: ties with a_safe are left alone
+        can = can & (u_c > best[pm.cs])
     give = jnp.where(can, jnp.where(total, w - delta, delta), 0.0)
     gain = jax.ops.segment_sum(
         give, pm.cs, num_segments=pm.n_pad, indices_are_sorted=True
@@ -157,7 +160,14 @@ def _repair_step(pm, w, x, delta, repairable, total):
 
 @partial(
     jax.jit,
-    static_argnames=("pm_n", "max_sweeps", "max_iter", "krylov_maxiter", "total"),
+    static_argnames=(
+        "pm_n",
+        "max_sweeps",
+        "max_iter",
+        "krylov_maxiter",
+        "total",
+        "ties",
+    ),
 )
 def _repair_loop(
     cs,
@@ -180,6 +190,7 @@ def _repair_loop(
     max_iter,
     krylov_maxiter,
     total,
+    ties,
 ):
     pm = _Padded(cs, ec, en, ep, pm_n, w0.shape[0])
     solve = partial(
@@ -203,7 +214,9 @@ def _repair_loop(
 
     def body(c):
         delta = deltas[c["d"]]
-        w_new, changed = _repair_step(pm, c["w"], c["x"], delta, repairable, total)
+        w_new, changed = _repair_step(
+            pm, c["w"], c["x"], delta, repairable, total, ties
+        )
         x_new, up_new, v_new = solve(w_new, x0=c["x"], v0=c["v"])
         gain = c["x"][init] - x_new[init]
         accept = changed & (gain >= 0)
@@ -270,7 +283,7 @@ def repair(
     weights: np.ndarray,
     *,
     bound: float = 1e-3,
-    deltas=PAPER_DELTAS,
+    deltas=None,
     improve_eps: float = 1e-6,
     mode: str = "delta",
     unsafe=UNSAFE_LABELS,
@@ -278,16 +291,20 @@ def repair(
     max_sweeps: int = 1000,
     max_iter: int = 100_000,
     krylov_maxiter: int = 2000,
+    ties: bool = True,
 ) -> RepairResult:
-    """Greedy repair of σ on `model` (see the module docstring).
+    """Greedy repair of σ on `model` (see the module docstring). `ties=False`
+    moves mass only from actions strictly worse than a_safe.
 
-    `epsilon` is the precision of each inner reachability solve; it is kept well
-    below `improve_eps` so that improvements are not lost in solver error.
+    `deltas` defaults to the mode's: (0.2, 0.1, 0.05, 0.01) for "delta", 1e-6
+    for "total". `epsilon` is the precision of each inner reachability solve; it
+    is kept well below `improve_eps` so that improvements are not lost in solver
+    error.
     """
     if mode not in ("delta", "total"):
         raise ValueError(f"unknown repair mode {mode!r} (choose 'delta' or 'total')")
-    if mode == "total" and deltas is PAPER_DELTAS:
-        deltas = (TOTAL_DELTA,)
+    if deltas is None:  # each mode's own: the paper's schedule, or total's one δ
+        deltas = PAPER_DELTAS if mode == "delta" else (TOTAL_DELTA,)
     deltas = tuple(float(d) for d in deltas)
     if not deltas or any(not 0 < d < 1 for d in deltas):
         raise ValueError(f"every δ must be in (0, 1), got {deltas}")
@@ -331,6 +348,7 @@ def repair(
             max_iter=max_iter,
             krylov_maxiter=krylov_maxiter,
             total=mode == "total",
+            ties=ties,
         )
         w, x, trace, trace_up, trace_d, k, sweeps, reason = map(np.asarray, out)
     k = int(k)
