@@ -111,7 +111,7 @@ def test_substochastic_row_is_refused_or_normalised(tmp_path):
 def test_missing_init_is_refused(tmp_path):
     tra = _write(tmp_path, "m.tra", "dtmc\n0 0 1\n")
     lab = _write(tmp_path, "m.lab", "#DECLARATION\na\n#END\n0 a\n")
-    with pytest.raises(ModelFileError, match="exactly one 'init'"):
+    with pytest.raises(ModelFileError, match="labelled 'init'"):
         load_dtmc(tra, lab)
 
 

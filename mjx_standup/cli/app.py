@@ -126,12 +126,13 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from mjx_standup import set_dtype
-
-    _compile_cache()
     try:
-        set_dtype(args.dtype)
-        _devices(args)
+        if args.command != "check":  # a one-shot check runs on the host, no JAX
+            from mjx_standup import set_dtype
+
+            _compile_cache()
+            set_dtype(args.dtype)
+            _devices(args)
         # Read by mjx_standup.sim.cpu_batch.make_env (no import needed here).
         os.environ["MJX_STANDUP_BACKEND"] = args.backend
     except (ValueError, UserError) as e:

@@ -25,10 +25,12 @@ def cmd_check(args) -> int:
     fc = check_file(
         args.model,
         args.labels,
-        unsafe=_unsafe(args.unsafe),
+        unsafe=None if args.unsafe is None else _unsafe(args.unsafe),
+        properties=args.property or (),
         precision=args.precision,
         method=args.method,
         normalize=args.normalize,
+        rewards=args.rewards,
     )
     for w in fc.warnings:
         print(f"mjx-standup: warning: {w}", file=sys.stderr)
@@ -47,19 +49,20 @@ def cmd_check(args) -> int:
         print(json.dumps(out))
         return status
     d = fc.dtmc
-    print(
-        f"{args.model}: {d.n_states} states, {d.n_transitions} transitions, "
-        f"init {d.init}"
-    )
+    inits = fc.inits
+    where = f"init {d.init}" if len(inits) == 1 else f"inits {inits}"
+    print(f"{args.model}: {d.n_states} states, {d.n_transitions} transitions, {where}")
     for k, v in out["reach"].items():
-        line = f"  P(F {k:<10}) = {v:.9g}"
+        if args.property:
+            line = f"  {k} = {v:.9g}"
+        elif k == "total":
+            line = f"  P(F {'|'.join(fc.unsafe)}) = {v:.9g}  (total)"
+        else:
+            line = f"  P(F {k:<10}) = {v:.9g}"
+        if len(inits) > 1:
+            line += "   per init: " + ", ".join(f"{x:.9g}" for x in out["per_init"][k])
         if args.cross_check:
             line += f"   storm {out['storm'][k]['value']:.9g}"
-        print(line)
-    if fc.unsafe:
-        line = f"  P(F {'|'.join(fc.unsafe)}) = {out['total']:.9g}  (total)"
-        if args.cross_check:
-            line += f"   storm {out['storm']['total']['value']:.9g}"
         print(line)
     cert = "certified" if out["certified"] else "NOT certified"
     print(
@@ -177,8 +180,19 @@ def add_commands(sub) -> None:
     c.add_argument("labels", nargs="?", help="MODEL.lab")
     c.add_argument(
         "--unsafe",
-        default=UNSAFE,
-        help="labels whose union is 'total' (default: %(default)s; '' for none)",
+        help="labels whose union is 'total' (default: fallen,collided,far where "
+        "the model has all three, else none; '' for none)",
+    )
+    c.add_argument(
+        "--property",
+        action="append",
+        metavar="PCTL",
+        help="a property to check instead of every label, in Storm's syntax: "
+        '\'P=? [F "a"]\', \'P=? [!"a" U "b"]\', \'P=? [F<=10 "a"]\', '
+        "'P=? [G \"a\"]', 'R=? [F \"a\"]' (repeatable)",
+    )
+    c.add_argument(
+        "--rewards", metavar="FILE", help="state rewards 'state reward' (.tra models)"
     )
     c.add_argument(
         "--precision",
@@ -187,7 +201,11 @@ def add_commands(sub) -> None:
         help="certified absolute error bound (default: %(default)s)",
     )
     c.add_argument(
-        "--method", default="auto", choices=["auto", "krylov", "direct", "interval"]
+        "--method",
+        default="auto",
+        choices=["auto", "host", "krylov", "direct", "interval"],
+        help="auto/host: a certified sparse direct solve on the host (no JAX); "
+        "krylov, direct, interval: the jitted solver of repair",
     )
     c.add_argument(
         "--normalize",

@@ -1,33 +1,41 @@
-"""verify/: DTMCs from (policy, counts), sound reachability, repair, Storm I/O."""
+"""verify/: DTMCs from (policy, counts), sound reachability, repair, Storm I/O, PCTL.
 
-from mjx_standup.verify.dtmc import (
-    ActionIds,
-    ChoiceModel,
-    Dtmc,
-    SpecialStates,
-    build_choice_model,
-    build_dtmc,
-    policy_from_q,
-)
-from mjx_standup.verify.explicit import ModelFileError, load_dtmc, read_drn
-from mjx_standup.verify.reach import ReachResult, reach, reach_labels
-from mjx_standup.verify.repair import RepairResult, optimal_bound, repair
+- `dtmc`: DTMCs and the learned choice model; `explicit`: Storm/PRISM files;
+- `graph`, `host`: graph precomputation and certified solves on the host (no JAX),
+  `pctl`: properties, `check`: model files (what `mjx-standup check` runs);
+- `reach`: the jitted certified solver, `repair`: greedy repair as one jitted loop;
+- `storm`: the cross-check against stormpy.
 
-__all__ = [
-    "ActionIds",
-    "ChoiceModel",
-    "Dtmc",
-    "ModelFileError",
-    "ReachResult",
-    "RepairResult",
-    "SpecialStates",
-    "build_choice_model",
-    "build_dtmc",
-    "load_dtmc",
-    "optimal_bound",
-    "policy_from_q",
-    "reach",
-    "reach_labels",
-    "read_drn",
-    "repair",
-]
+Names are imported on first use, so that a one-shot check on the host never
+imports JAX.
+"""
+
+import importlib
+
+_WHERE = {
+    "ActionIds": "dtmc",
+    "ChoiceModel": "dtmc",
+    "Dtmc": "dtmc",
+    "SpecialStates": "dtmc",
+    "build_choice_model": "dtmc",
+    "build_dtmc": "dtmc",
+    "policy_from_q": "dtmc",
+    "ModelFileError": "explicit",
+    "load_dtmc": "explicit",
+    "read_drn": "explicit",
+    "ReachResult": "host",
+    "reach": "reach",
+    "reach_labels": "reach",
+    "RepairResult": "repair",
+    "optimal_bound": "repair",
+    "repair": "repair",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        module = importlib.import_module(f"mjx_standup.verify.{_WHERE[name]}")
+        return getattr(module, name)
+    raise AttributeError(f"module 'mjx_standup.verify' has no attribute {name!r}")

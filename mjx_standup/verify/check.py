@@ -28,7 +28,8 @@ from mjx_standup.verify.explicit import (
     read_lab,
     read_mdp_tra,
 )
-from mjx_standup.verify.reach import reach
+
+ROBOT_UNSAFE = ("fallen", "collided", "far")
 
 
 @dataclasses.dataclass
@@ -36,32 +37,52 @@ class FileCheck:
     """The answers of `check_file` (plain data, see `as_dict`)."""
 
     dtmc: Dtmc
-    names: list[str]  # labels checked one by one
-    masks: list[np.ndarray]  # their target masks, then the unsafe union's
-    results: list  # ReachResult per mask
+    names: list[str]  # what was checked: labels (P(F label)), "total", properties
+    props: list  # the pctl.Property of each name
+    results: list  # ReachResult per name
     unsafe: list[str]
     seconds: float
     warnings: list[str]
 
+    @property
+    def inits(self) -> list[int]:
+        return [int(s) for s in self.dtmc.inits]
+
     def as_dict(self) -> dict:
-        d, res = self.dtmc, self.results
-        return {
+        d, res, inits = self.dtmc, self.results, self.inits
+        out = {
             "init": d.init,
             "reach": {k: r.at(d.init) for k, r in zip(self.names, res)},
-            "total": res[-1].at(d.init) if self.unsafe else None,
+            "total": res[self.names.index("total")].at(d.init)
+            if "total" in self.names
+            else None,
             "unsafe": self.unsafe,
-            "bound": max(r.bound for r in res),
+            "bound": max((r.bound for r in res), default=0.0),
+            "bounds": {k: r.bound for k, r in zip(self.names, res)},
             "certified": all(r.certified for r in res),
             "iterations": int(sum(r.iterations for r in res)),
             "methods": sorted({r.method for r in res}),
             "seconds": self.seconds,
             "states": d.n_states,
             "transitions": d.n_transitions,
+            "properties": {k: p.text for k, p in zip(self.names, self.props)},
         }
+        if len(inits) > 1:
+            out["inits"] = inits
+            out["per_init"] = {
+                k: [r.at(s) for s in inits] for k, r in zip(self.names, res)
+            }
+        return out
 
 
-def read_model(model: str, labels: str | None = None, normalize: bool = False):
-    """A DTMC from MODEL.drn, or MODEL.tra with its .lab; (dtmc, warnings)."""
+def read_model(
+    model: str,
+    labels: str | None = None,
+    normalize: bool = False,
+    rewards: str | None = None,
+):
+    """A DTMC from MODEL.drn, or MODEL.tra with its .lab (and state rewards from a
+    `state reward` file); (dtmc, warnings)."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if model.endswith(".drn"):
@@ -72,21 +93,61 @@ def read_model(model: str, labels: str | None = None, normalize: bool = False):
                     model, None, "a .tra model needs its .lab file: MODEL.tra MODEL.lab"
                 )
             dtmc = load_dtmc(model, labels, normalize=normalize)
+    if rewards is not None:
+        dtmc = dataclasses.replace(dtmc, rewards=read_rewards(rewards, dtmc.n_states))
     return dtmc, [str(w.message) for w in caught]
+
+
+def read_rewards(path: str, n_states: int) -> np.ndarray:
+    """State rewards from lines `state reward` (Storm's .rew; `#` comments)."""
+    out = np.zeros(n_states)
+    try:
+        with open(path) as f:
+            for lineno, line in enumerate(f, 1):
+                text = line.split("#", 1)[0].strip()
+                if not text:
+                    continue
+                parts = text.split()
+                try:
+                    s, r = int(parts[0]), float(parts[1])
+                except (ValueError, IndexError):
+                    raise ModelFileError(
+                        path, lineno, "expected 'state reward'"
+                    ) from None
+                if not 0 <= s < n_states or not np.isfinite(r):
+                    raise ModelFileError(path, lineno, f"bad state {s} or reward {r}")
+                out[s] = r
+    except FileNotFoundError:
+        raise ModelFileError(path, None, "no such file") from None
+    except UnicodeDecodeError:
+        raise ModelFileError(path, None, "not a text file") from None
+    return out
 
 
 def check_file(
     model: str,
     labels: str | None = None,
     *,
-    unsafe=("fallen", "collided", "far"),
+    unsafe=None,
+    properties=(),
     precision: float = 1e-6,
     method: str = "auto",
     normalize: bool = False,
+    rewards: str | None = None,
 ) -> FileCheck:
-    """Check every label of a model file, and the union of `unsafe`."""
-    dtmc, warned = read_model(model, labels, normalize)
-    names = [k for k in dtmc.labels if k not in ("init", "deadlock")]
+    """Check a model file: every `properties` formula (PCTL, verify.pctl), or
+    without them P(F label) for every label, and `total` for the union of `unsafe`
+    (default: the robot's fallen, collided, far where the model has all three).
+
+    `method` "auto" or "host" solves on the host (verify.host: no JAX); "krylov",
+    "direct" or "interval" use the jitted solver of verify.reach for P(F label)."""
+    from mjx_standup.verify import pctl
+
+    dtmc, warned = read_model(model, labels, normalize, rewards)
+    if unsafe is None:
+        unsafe = [u for u in ROBOT_UNSAFE if u in dtmc.labels]
+        if len(unsafe) < len(ROBOT_UNSAFE):
+            unsafe = []
     unsafe = [u for u in unsafe if u]
     missing = [u for u in unsafe if u not in dtmc.labels]
     if missing:
@@ -97,30 +158,68 @@ def check_file(
             f"unsafe label(s) {', '.join(missing)} not in the model ({known}); "
             "name others with --unsafe, or --unsafe '' for none",
         )
-    masks = [dtmc.mask(k) for k in names]
-    if unsafe:
-        masks.append(dtmc.mask(unsafe))
+    try:
+        if properties:
+            props = [pctl.parse(t) for t in properties]
+            names = list(properties)
+        else:
+            names = [k for k in dtmc.labels if k not in ("init", "deadlock")]
+            props = [pctl.parse(f'P=? [F "{k}"]') for k in names]
+            if unsafe:
+                names.append("total")
+                union = " | ".join(f'"{u}"' for u in unsafe)
+                props.append(pctl.parse(f"P=? [F ({union})]"))
+    except pctl.PropertyError as e:
+        raise ModelFileError(model, None, str(e)) from None
     t0 = time.perf_counter()
-    results = reach(dtmc, np.stack(masks), epsilon=precision, method=method)
+    try:
+        if method in ("auto", "host"):
+            inits = dtmc.inits
+            results = [
+                pctl.check(
+                    dtmc, p, inits=inits, epsilon=precision, rewards=dtmc.rewards
+                )
+                for p in props
+            ]
+        else:
+            results = _jax_reach(dtmc, props, precision, method)
+    except pctl.PropertyError as e:
+        raise ModelFileError(model, None, str(e)) from None
     return FileCheck(
-        dtmc, names, masks, results, unsafe, time.perf_counter() - t0, warned
+        dtmc, names, props, results, unsafe, time.perf_counter() - t0, warned
     )
 
 
-def storm_agreement(fc: FileCheck) -> dict:
-    """Storm's answer for every checked target and whether it lies within our
-    certified bound (raises verify.storm.StormUnavailable without stormpy)."""
-    from mjx_standup.verify.storm import storm_reach
+def _jax_reach(dtmc, props, precision, method):
+    """P(F φ) by the jitted solver of verify.reach (other properties refused)."""
+    from mjx_standup.verify import pctl
+    from mjx_standup.verify.reach import reach as jax_reach
 
-    d = fc.dtmc
-    names = fc.names + (["total"] if fc.unsafe else [])
+    masks = []
+    for p in props:
+        if p.kind != "P" or p.op != "F" or p.steps is not None:
+            raise pctl.PropertyError(
+                f"{p.text!r}: --method {method} checks P=? [F φ] only (use auto)"
+            )
+        masks.append(pctl.states(p.right, dtmc.labels, dtmc.n_states))
+    return jax_reach(dtmc, np.stack(masks), epsilon=precision, method=method)
+
+
+def storm_agreement(fc: FileCheck) -> dict:
+    """Storm's answer for every checked property at each initial state and whether
+    it lies within our certified bound (raises verify.storm.StormUnavailable
+    without stormpy)."""
+    from mjx_standup.verify.storm import storm_check
+
     out = {}
-    for k, m, r in zip(names, fc.masks, fc.results):
-        v = float(storm_reach(d, m)[d.init])
-        out[k] = {
-            "value": v,
-            "agrees": abs(v - r.at(d.init)) <= r.bound + 2e-6 * max(v, 1e-300) + 1e-12,
-        }
+    for name, p, r in zip(fc.names, fc.props, fc.results):
+        theirs = storm_check(fc.dtmc, p.text)
+        ours = np.array([r.at(s) for s in fc.inits])
+        vals = np.array([theirs[s] for s in fc.inits])
+        tol = r.bound + 2e-6 * np.maximum(np.abs(vals), 1e-300) + 1e-12
+        both_inf = np.isinf(vals) & np.isinf(ours)
+        agrees = bool(np.all(both_inf | (np.abs(vals - ours) <= tol)))
+        out[name] = {"value": float(vals[0]), "agrees": agrees}
     return out
 
 

@@ -55,6 +55,7 @@ class Dtmc:
     probs: np.ndarray  # [E] float64
     labels: dict[str, np.ndarray] = field(default_factory=dict)  # name -> ids
     init: int = 0
+    rewards: np.ndarray | None = None  # [S] state rewards (DRN), if any
 
     @property
     def n_states(self) -> int:
@@ -81,6 +82,14 @@ class Dtmc:
             init=int(init),
         )
 
+    @property
+    def inits(self) -> np.ndarray:
+        """Every initial state: those labelled `init`, else `init` alone."""
+        lab = self.labels.get("init")
+        if lab is not None and np.asarray(lab).size:
+            return np.unique(np.asarray(lab, np.int64))
+        return np.array([self.init], np.int64)
+
     def matrix(self) -> sp.csr_matrix:
         n = self.n_states
         return sp.csr_matrix((self.probs, self.indices, self.indptr), shape=(n, n))
@@ -99,7 +108,7 @@ class Dtmc:
 
     def all_labels(self) -> dict[str, np.ndarray]:
         """Labels with `init` first (as Storm writes them)."""
-        out = {"init": np.array([self.init], np.int64)}
+        out = {"init": self.inits}
         out.update({k: v for k, v in self.labels.items() if k != "init"})
         return out
 

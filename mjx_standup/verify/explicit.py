@@ -8,6 +8,7 @@ caller asks to normalise them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -72,6 +73,39 @@ def _number(path, lineno, text, kind):
     return value
 
 
+def _ids(tokens) -> np.ndarray | None:
+    """Whole ids ≥ 0 from decimal strings, vectorised (None if any is not)."""
+    a = np.asarray(tokens)
+    if a.size and not np.all(np.char.isdigit(a)):
+        return None
+    return a.astype(np.int64)
+
+
+def _probs(tokens) -> np.ndarray | None:
+    """Probabilities in [0, 1] from strings, vectorised (None if any is not)."""
+    try:
+        p = np.asarray(tokens).astype(np.float64)
+    except ValueError:
+        return None
+    if not np.all(np.isfinite(p) & (p >= 0) & (p <= 1)):
+        return None
+    return p
+
+
+def _triples(texts: list[str]):
+    """(a, b, p) arrays of lines 'a b p', vectorised; None when any line is not
+    exactly that (the caller then reads line by line for the precise message)."""
+    tokens = " ".join(texts).split()
+    if len(tokens) != 3 * len(texts):
+        return None
+    a, b, p = _ids(tokens[0::3]), _ids(tokens[1::3]), _probs(tokens[2::3])
+    if a is None or b is None or p is None:
+        return None
+    if any(len(t.split()) != 3 for t in texts):
+        return None
+    return a, b, p
+
+
 def _check_rows(path, rows, probs, row_lines, n_rows, normalize):
     """Refuse (or normalise) rows whose probabilities do not sum to one."""
     sums = np.bincount(rows, weights=probs, minlength=n_rows)
@@ -129,21 +163,27 @@ def read_tra(
             declared_states = value
         else:
             declared_trans = value
-    src, dst, prob, where = [], [], [], []
-    for lineno, text in body:
-        parts = text.split()
-        if len(parts) != 3:
-            raise ModelFileError(
-                path, lineno, f"expected 'source target probability', got {text!r}"
-            )
-        src.append(_number(path, lineno, parts[0], int))
-        dst.append(_number(path, lineno, parts[1], int))
-        prob.append(_number(path, lineno, parts[2], float))
-        where.append(lineno)
-    if not src:
+    fast = _triples([t for _, t in body])
+    if fast is not None:
+        src_a, dst_a, prob_a = fast
+        where_a = np.asarray([ln for ln, _ in body])
+    else:  # line by line, for the message that names the bad line
+        src, dst, prob, where = [], [], [], []
+        for lineno, text in body:
+            parts = text.split()
+            if len(parts) != 3:
+                raise ModelFileError(
+                    path, lineno, f"expected 'source target probability', got {text!r}"
+                )
+            src.append(_number(path, lineno, parts[0], int))
+            dst.append(_number(path, lineno, parts[1], int))
+            prob.append(_number(path, lineno, parts[2], float))
+            where.append(lineno)
+        src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
+        prob_a, where_a = np.asarray(prob, np.float64), np.asarray(where)
+    if not src_a.size:
         raise ModelFileError(path, None, "no transitions")
-    src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
-    prob_a, where_a = np.asarray(prob, np.float64), np.asarray(where)
+    src = src_a
     n = int(max(src_a.max(), dst_a.max())) + 1
     if declared_states is not None:
         if n > declared_states:
@@ -231,14 +271,14 @@ def load_dtmc(
     normalize: bool = False,
 ) -> Dtmc:
     """Load a `.tra`/`.lab` pair into a `Dtmc`; the initial state is the one
-    labelled `init` (exactly one is required)."""
+    labelled `init` (at least one; with several, `Dtmc.init` is the first and
+    `Dtmc.inits` lists them all)."""
     n, src, dst, prob = read_tra(tra, normalize=normalize)
     labels = read_lab(lab, n)
     init = labels.get("init")
-    if init is None or init.size != 1:
-        count = 0 if init is None else init.size
-        raise ModelFileError(lab, None, f"need exactly one 'init' state, found {count}")
-    return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=int(init[0]))
+    if init is None or init.size == 0:
+        raise ModelFileError(lab, None, "no state is labelled 'init'")
+    return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=int(np.min(init)))
 
 
 def _fmt(p: float) -> str:
@@ -320,8 +360,14 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
             break
     if n_states is None or model_at is None:
         raise ModelFileError(path, None, "missing '@nr_states' or '@model'")
-    src, dst, prob, where = [], [], [], []
-    labels: dict[str, set[int]] = {}
+    fast = _drn_body_fast(lines, model_at, n_states)
+    if fast is not None:
+        src, dst, prob, where, labels, rewards = fast
+        model_at = len(lines)  # skip the line-by-line reading below
+    else:
+        src, dst, prob, where = [], [], [], []
+        labels: dict[str, set[int]] = {}
+        rewards: dict[int, float] = {}
     state = -1
     for i in range(model_at, len(lines)):
         text = lines[i].strip()
@@ -332,9 +378,15 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
             state = _number(path, i + 1, parts[1], int)
             if state >= n_states:
                 raise ModelFileError(path, i + 1, f"state {state} beyond @nr_states")
-            for name in parts[2:]:
-                if name.startswith("["):  # state rewards
-                    continue
+            rest = " ".join(parts[2:])
+            if rest.startswith("["):  # state rewards: [r] or [r1, r2, ...]
+                close = rest.find("]")
+                if close < 0:
+                    raise ModelFileError(path, i + 1, "unclosed state reward '['")
+                first = rest[1:close].split(",")[0].strip()
+                rewards[state] = _number(path, i + 1, first, float)
+                rest = rest[close + 1 :]
+            for name in rest.split():
                 labels.setdefault(name, set()).add(state)
         elif parts[0] == "action":
             if state < 0:
@@ -350,15 +402,91 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
             raise ModelFileError(path, i + 1, f"cannot read {text!r}")
     src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
     prob_a = np.asarray(prob, np.float64)
-    first_line = {int(s): int(w) for s, w in zip(src[::-1], where[::-1])}
+    where = np.asarray(where)
+    first_line = {int(s): int(w) for s, w in zip(src_a[::-1], where[::-1])}
     prob_a = _check_rows(path, src_a, prob_a, first_line, n_states, normalize)
     init = labels.get("init", set())
-    if len(init) != 1:
-        raise ModelFileError(
-            path, None, f"need exactly one 'init' state, found {len(init)}"
-        )
+    if not init:
+        raise ModelFileError(path, None, "no state is labelled 'init'")
     lab = {k: np.array(sorted(v), np.int64) for k, v in labels.items()}
-    return Dtmc.from_coo(n_states, src_a, dst_a, prob_a, labels=lab, init=min(init))
+    out = Dtmc.from_coo(n_states, src_a, dst_a, prob_a, labels=lab, init=min(init))
+    if rewards:
+        r = np.zeros(n_states)
+        r[list(rewards)] = list(rewards.values())
+        out = dataclasses.replace(out, rewards=r)
+    return out
+
+
+_DRN_ACTION = re.compile(r"^[ \t]*action[ \t]+\S+[ \t]*$", re.M)
+_DRN_NONBLANK = re.compile(r"^[ \t]*\S", re.M)
+_DRN_BLANK = re.compile(r"\n[ \t]*\n")
+_DRN_TRANSITION = re.compile(r"^[ \t]*(\d+)[ \t]*:[ \t]*(\S+)[ \t]*$", re.M)
+
+
+def _drn_body_fast(lines, model_at, n_states):
+    """The DRN model body, vectorised: (src, dst, prob, line numbers, labels,
+    rewards), or None for anything unusual (then read line by line). The body
+    is cut at its `state` lines; transitions are matched in one pass."""
+    body = "\n".join(lines[model_at:])
+    if "//" in body:
+        return None
+    chunks = ("\n" + body).split("\nstate ")
+    if chunks[0].strip():
+        return None  # something before the first state
+    chunks = chunks[1:]
+    if not chunks:
+        return None
+    labels: dict[str, set[int]] = {}
+    rewards: dict[int, float] = {}
+    ids, counts, line_of_state = [], [], []
+    line = model_at + 1  # 1-based number of the first body line
+    for chunk in chunks:
+        head, _, rest = chunk.partition("\n")
+        parts = head.split(None, 1)
+        if not parts or not parts[0].isdigit():
+            return None
+        sid = int(parts[0])
+        if sid >= n_states:
+            return None
+        tail = parts[1] if len(parts) > 1 else ""
+        if tail.startswith("["):
+            close = tail.find("]")
+            if close < 0:
+                return None
+            try:
+                rewards[sid] = float(tail[1:close].split(",")[0])
+            except ValueError:
+                return None
+            tail = tail[close + 1 :]
+        for name in tail.split():
+            labels.setdefault(name, set()).add(sid)
+        n_lines = chunk.count("\n") + 1
+        k = rest.count(":")
+        ids.append(sid)
+        counts.append(k)
+        line_of_state.append(line)
+        line += n_lines
+    found = _DRN_TRANSITION.findall(body)
+    if len(found) != sum(counts):
+        return None
+    # Every non-blank line is a state, an action or a transition line.
+    actions = body.count("action")
+    if actions != len(_DRN_ACTION.findall(body)) if actions > len(ids) else False:
+        return None
+    text = body.rstrip()
+    blank = _DRN_BLANK.search(text) is not None
+    nonblank = len(_DRN_NONBLANK.findall(text)) if blank else text.count("\n") + 1
+    if nonblank != len(ids) + actions + len(found):
+        return None
+    dst = _ids([d for d, _ in found])
+    prob = _probs([p for _, p in found])
+    if dst is None or prob is None:
+        return None
+    src = np.repeat(np.asarray(ids, np.int64), counts)
+    # Line numbers only for messages: a transition's state's line plus its place.
+    first = np.repeat(np.asarray(line_of_state), counts)
+    offs = np.arange(src.size) - np.repeat(np.cumsum([0] + counts[:-1]), counts)
+    return src, dst, prob, first + 2 + offs, labels, rewards
 
 
 def read_mdp_tra(path: str | os.PathLike, *, normalize: bool = False) -> ExplicitMdp:

@@ -31,69 +31,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, Dtmc
+from mjx_standup.verify.graph import prob01
+from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
 
-DEFAULT_EPSILON = 1e-6
+__all__ = ["DEFAULT_EPSILON", "ReachResult", "prob01", "reach", "reach_labels"]
 METHODS = ("auto", "krylov", "direct", "interval")
 QUICK_SWEEPS = 256  # interval-iteration sweeps "auto" tries before a Krylov solve
-
-
-@dataclass(frozen=True)
-class ReachResult:
-    """P(F target) from every state, with a certified error bound."""
-
-    values: np.ndarray  # [S] float64, midpoint of [lower, upper]
-    lower: np.ndarray  # [S] float64
-    upper: np.ndarray  # [S] float64
-    bound: float  # max_s (upper − lower) / 2: |values − x*| ≤ bound
-    certified: bool  # bound ≤ the requested epsilon
-    iterations: int  # Krylov iterations + interval-iteration sweeps
-    method: str  # which candidate the certificate started from
-    seconds: float
-
-    def at(self, state: int) -> float:
-        return float(self.values[state])
-
-
-# ---------------------------------------------------------------- graph (host)
-
-
-def _reachable(adj_t: sp.csr_matrix, seeds: np.ndarray) -> np.ndarray:
-    """States from which `seeds` are reachable, given the transposed adjacency."""
-    n = adj_t.shape[0]
-    if not seeds.any():
-        return np.zeros(n, bool)
-    # A super-source n with edges to every seed; BFS over the reversed graph.
-    seed_ids = np.flatnonzero(seeds)
-    extra = sp.csr_matrix(
-        (np.ones(seed_ids.size), (np.zeros(seed_ids.size, int), seed_ids)),
-        shape=(1, n + 1),
-    )
-    g = sp.vstack([sp.hstack([adj_t, sp.csr_matrix((n, 1))]), extra]).tocsr()
-    order = csgraph.breadth_first_order(g, n, directed=True, return_predecessors=False)
-    out = np.zeros(n + 1, bool)
-    out[order] = True
-    return out[:n]
-
-
-def prob01(matrix: sp.csr_matrix, target: np.ndarray):
-    """(no, yes) masks: P = 0 and P = 1 states for F target (targets absorbing)."""
-    target = np.asarray(target, bool)
-    m = matrix.tocsr(copy=True)
-    m.data = (m.data > 0).astype(np.float64)
-    m.eliminate_zeros()
-    # Targets are absorbing for the property: drop their outgoing edges.
-    keep = np.repeat(~target, np.diff(m.indptr))
-    m.data = m.data * keep
-    m.eliminate_zeros()
-    adj_t = m.T.tocsr()
-    no = ~_reachable(adj_t, target)
-    # States that can reach `no` while avoiding the target are not prob-1.
-    yes = ~_reachable(adj_t, no)
-    return no, yes | target
 
 
 # ------------------------------------------------------------- numerics (jax)

@@ -46,6 +46,12 @@ def to_storm(dtmc: Dtmc, extra_labels: dict[str, np.ndarray] | None = None):
     components = stormpy.models.SparseModelComponents[float](
         transition_matrix=builder.build(), state_labeling=labeling
     )
+    if dtmc.rewards is not None:
+        components.reward_models = {
+            "": stormpy.models.SparseRewardModel[float](
+                optional_state_reward_vector=[float(r) for r in dtmc.rewards]
+            )
+        }
     return stormpy.models.SparseDtmc[float](components)
 
 
@@ -56,4 +62,15 @@ def storm_reach(dtmc: Dtmc, target: np.ndarray, model=None) -> np.ndarray:
         model = to_storm(dtmc, {"_target": np.flatnonzero(target)})
     prop = stormpy.parse_properties('P=? [F "_target"]')[0]
     result = stormpy.model_checking(model, prop)
+    return np.asarray(result.get_value_vector(), np.float64)
+
+
+def storm_check(dtmc: Dtmc, prop: str, model=None) -> np.ndarray:
+    """Storm's value of the PCTL property `prop` from every state (its default
+    sound engine; the DTMC's state rewards as the reward model, if any)."""
+    stormpy = _stormpy()
+    if model is None:
+        model = to_storm(dtmc)
+    formula = stormpy.parse_properties(prop)[0]
+    result = stormpy.model_checking(model, formula)
     return np.asarray(result.get_value_vector(), np.float64)

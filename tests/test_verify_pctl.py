@@ -1,0 +1,199 @@
+"""`check` on model files: the host solver and PCTL properties against Storm, on
+random chains and the shipped example; several initial states; stiff chains."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mjx_standup.verify import host, pctl
+from mjx_standup.verify.dtmc import Dtmc
+from mjx_standup.verify.explicit import write_drn, write_lab, write_tra
+
+stormpy = pytest.importorskip("stormpy")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def random_dtmc(seed, n=60, out=3, inits=(0,), stiff=False):
+    rng = np.random.default_rng(seed)
+    src, dst, prob = [], [], []
+    for s in range(n):
+        k = rng.integers(1, out + 1)
+        succ = rng.choice(n, size=k, replace=False)
+        p = rng.dirichlet(np.ones(k))
+        if stiff and s % 3 == 0:
+            p = np.concatenate([[1 - 4e-4], p * 4e-4])
+            succ = np.concatenate([[s], succ])
+        src += [s] * len(succ)
+        dst += succ.tolist()
+        prob += p.tolist()
+    labels = {
+        "a": np.flatnonzero(rng.random(n) < 0.2),
+        "b": np.flatnonzero(rng.random(n) < 0.1),
+        "init": np.asarray(inits),
+    }
+    return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=min(inits))
+
+
+PROPS = [
+    'P=? [F "a"]',
+    'P=? [F ("a" | "b")]',
+    'P=? [!"a" U "b"]',
+    'P=? [F<=7 "b"]',
+    'P=? ["a" U<=4 "b"]',
+    'P=? [G !"b"]',
+    "P=? [F true]",
+    "P=? [F false]",
+]
+# Storm parses no bounded G: ours must equal 1 − P(F<=k ¬φ).
+BOUNDED_G = {'P=? [G<=5 !"a"]': 'P=? [F<=5 "a"]'}
+
+
+def close(ours, theirs, bound):
+    """Within our certified bound plus Storm's default precision (relative 1e-6:
+    its value iteration is not exact)."""
+    return abs(ours - theirs) <= bound + 2e-6 * abs(theirs) + 1e-12
+
+
+def storm_values(model, text):
+    prop = stormpy.parse_properties(text)[0]
+    return np.asarray(stormpy.model_checking(model, prop).get_value_vector())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_properties_agree_with_storm_at_every_initial_state(seed, tmp_path):
+    from mjx_standup.verify.storm import to_storm
+
+    d = random_dtmc(seed, inits=(0, 7, 13), stiff=seed % 2 == 1)
+    model = to_storm(d)
+    for text in PROPS:
+        res = pctl.check(d, pctl.parse(text), inits=d.inits)
+        theirs = storm_values(model, text)
+        for s in d.inits:
+            assert close(res.at(s), theirs[s], res.bound), (text, s)
+        assert res.certified, text
+    for text, complement in BOUNDED_G.items():
+        res = pctl.check(d, pctl.parse(text), inits=d.inits)
+        theirs = 1.0 - storm_values(model, complement)
+        for s in d.inits:
+            assert close(res.at(s), theirs[s], res.bound), (text, s)
+
+
+def test_expected_reward_agrees_with_storm():
+    import dataclasses
+
+    from mjx_standup.verify.storm import to_storm
+
+    d = random_dtmc(3)
+    rng = np.random.default_rng(0)
+    d = dataclasses.replace(d, rewards=rng.uniform(0, 2, d.n_states))
+    res = pctl.check(d, pctl.parse('R=? [F "b"]'), inits=d.inits, rewards=d.rewards)
+    theirs = storm_values(to_storm(d), 'R=? [F "b"]')
+    for s in d.inits:
+        if np.isinf(theirs[s]):
+            assert np.isinf(res.at(s))
+        else:
+            assert close(res.at(s), theirs[s], res.bound)
+
+
+def test_a_stiff_chain_with_an_absorbing_init_is_exact_and_fast():
+    """The case that made the iteration run for minutes: init absorbing (every
+    answer 0), the other states with self-loops near 0.9996."""
+    n = 1500
+    src, dst, prob = [0], [0], [1.0]
+    for s in range(1, n):
+        src += [s, s]
+        dst += [s, (s + 1) % n]
+        prob += [0.9996, 0.0004]
+    d = Dtmc.from_coo(
+        n, src, dst, prob, labels={"far": np.array([n - 1]), "init": np.array([0])}
+    )
+    res = host.until(d.matrix(), d.mask("far"), inits=d.inits)
+    assert res.at(0) == 0.0 and res.bound == 0.0 and res.seconds < 1.0
+    # From state 1 (not reachable from init) nothing is claimed.
+    assert np.isnan(res.values[1])
+    # The stiff part itself, from state 1: certified by the direct solve.
+    res = host.until(d.matrix(), d.mask("far"), inits=[1])
+    assert res.certified and abs(res.at(1) - 1.0) <= res.bound + 1e-12
+
+
+def test_host_and_jitted_solvers_agree(tmp_path):
+    from mjx_standup.verify.reach import reach
+
+    for seed in range(4):
+        d = random_dtmc(seed, n=120, stiff=True)
+        t = d.mask("a")
+        h = host.until(d.matrix(), t, inits=np.arange(d.n_states))
+        j = reach(d, t)[0]
+        np.testing.assert_allclose(h.values, j.values, atol=h.bound + j.bound + 1e-12)
+
+
+def check(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", "check", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+
+
+def test_cli_without_the_robots_labels_reports_every_label_and_no_total(tmp_path):
+    d = random_dtmc(1, inits=(0, 5))
+    write_drn(tmp_path / "m.drn", d)
+    out = check(str(tmp_path / "m.drn"), "--json", "--cross-check", "storm")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["total"] is None and set(res["reach"]) == {"a", "b"}
+    assert res["inits"] == [0, 5] and all(v["agrees"] for v in res["storm"].values())
+    bad = check(str(tmp_path / "m.drn"), "--unsafe", "fallen")
+    assert bad.returncode == 2 and "fallen" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_cli_properties_and_their_errors(tmp_path):
+    d = random_dtmc(2)
+    write_tra(tmp_path / "m.tra", d)
+    write_lab(tmp_path / "m.lab", d)
+    (tmp_path / "m.rew").write_text("".join(f"{s} 1.0\n" for s in range(60)))
+    files = [str(tmp_path / "m.tra"), str(tmp_path / "m.lab")]
+    props = ['P=? [!"a" U "b"]', 'P=? [F<=3 "b"]', 'R=? [F "b"]']
+    argv = files + ["--rewards", str(tmp_path / "m.rew"), "--json", "--cross-check",
+                    "storm"]  # fmt: skip
+    for p in props:
+        argv += ["--property", p]
+    out = check(*argv)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert set(res["reach"]) == set(props)
+    assert all(v["agrees"] for v in res["storm"].values())
+    for bad, words in (
+        ('P=? [F "nope"]', "no label 'nope'"),
+        ("P=? [F", "expected"),
+        ('P=? [X "a"]', "not supported"),
+        ('R=? [F "a"]', "no state rewards"),
+    ):
+        proc = check(*files, "--property", bad)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], lines
+
+
+def test_the_fast_drn_reader_falls_back_to_naming_a_bad_line(tmp_path):
+    from mjx_standup.verify.explicit import ModelFileError, read_drn
+
+    d = random_dtmc(4)
+    write_drn(tmp_path / "m.drn", d)
+    again = read_drn(tmp_path / "m.drn")
+    np.testing.assert_array_equal(again.indices, d.indices)
+    np.testing.assert_allclose(again.probs, d.probs)
+    lines = (tmp_path / "m.drn").read_text().splitlines()
+    at = next(i for i, ln in enumerate(lines) if ln.strip().startswith("state 3"))
+    for bad in ("\t\tgarbage", "\t\t5 : x", "\t\t5 : 1.5"):
+        broken = lines[: at + 2] + [bad] + lines[at + 2 :]
+        (tmp_path / "b.drn").write_text("\n".join(broken) + "\n")
+        with pytest.raises(ModelFileError, match=f"b.drn:{at + 3}"):
+            read_drn(tmp_path / "b.drn")
