@@ -255,6 +255,19 @@ CASES = [
         ["binary.csv"],
     ),
     ("out-is-a-file", nothing, ["statespace", "--out", "{root}/afile"], ["afile"]),
+    ("repair-out-is-a-dir", nothing, REPAIR + ["--out", "{root}/run"], ["run"]),
+    (
+        "monitor-resume-garbage-config",
+        write("mon/config.json", "{oops"),
+        ["monitor", "--run", RUN, "--fault", "none", "--out", MON, "--resume"],
+        ["config.json"],
+    ),
+    (
+        "sweep-vary-unknown",
+        nothing,
+        ["sweep", "--out", "{root}/sw", "--run", RUN, "--vary", "episodes=2,3"],
+        ["--vary"],
+    ),
     (
         "unwritable-out",
         nothing,

@@ -249,3 +249,32 @@ def test_cli_errors_are_one_line(learned_run, tmp_path, monitored):
     out, _ = monitored
     r = cli("plot", out)
     assert r.returncode == 0 and "summary.md" in r.stdout
+
+
+def test_a_sweep_over_settings_is_one_batch_with_the_same_rows(
+    learned_run, sim_env, tmp_path
+):
+    """Scenarios that vary τ and the joint noise (values, not shapes) run in one
+    batch and give the rows that separate runs with those settings give."""
+    import dataclasses
+
+    cfg = MonitorConfig(iterations=1, episodes=3, max_steps=4, early_stop=False)
+    varied = [
+        Scenario("none", params=(("tau", 0.0),)),
+        Scenario("none", params=(("joint_noise_deg", 0.0),)),
+    ]
+    together = monitor(learned_run, str(tmp_path / "both"), varied, cfg, env=sim_env)
+    for sc in varied:
+        alone_cfg = dataclasses.replace(cfg, **dict(sc.params))
+        alone = monitor(
+            learned_run, str(tmp_path / sc.slug), [Scenario("none")], alone_cfg,
+            env=sim_env,
+        )  # fmt: skip
+        a = together[sc.slug]["rows"][0]
+        b = alone[Scenario("none").slug]["rows"][0]
+        drop = ("seconds",)
+        assert {k: v for k, v in a.items() if k not in drop} == {
+            k: v for k, v in b.items() if k not in drop
+        }
+    with pytest.raises(MonitorError, match="not a value"):
+        Scenario("none", params=(("episodes", 3),)).config(cfg)

@@ -141,6 +141,10 @@ def main(argv=None) -> int:
 
     try:
         return int(args.func(args) or 0)
+    except OSError as e:  # the disk, a permission, a full or missing path
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mjx-standup: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
     except Exception as e:
         # The error classes are imported only now: importing them loads the
         # simulator, and `scripted --render` picks the GL platform before that.

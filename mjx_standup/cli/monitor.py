@@ -127,6 +127,46 @@ def _learned(run: str, preset) -> None:
     print(f"learning: {summary['episodes']} episodes ({mix})")
 
 
+def _varied(todo, vary: list[str], cfg) -> list:
+    """Every scenario once per combination of the `--vary NAME=V1,V2` values."""
+    import dataclasses as dc
+    import itertools
+
+    from mjx_standup.monitor.config import MonitorParams
+
+    if not vary:
+        return todo
+    types = {f.name: f.type for f in dc.fields(MonitorParams)}
+    axes = []
+    for item in vary:
+        name, _, values = item.partition("=")
+        if name not in types or not values:
+            raise UserError(
+                f"--vary {item!r}: use NAME=V1,V2 with NAME one of "
+                f"{', '.join(sorted(types))}"
+            )
+        default = getattr(cfg, name)
+        try:
+            if isinstance(default, bool):
+                parsed = [{"true": True, "false": False}[v.lower()] for v in
+                          values.split(",")]  # fmt: skip
+            elif isinstance(default, str):
+                parsed = values.split(",")
+            else:
+                parsed = [float(v) for v in values.split(",")]
+        except (KeyError, ValueError):
+            raise UserError(f"--vary {item!r}: bad value for {name}") from None
+        axes.append([(name, v) for v in parsed])
+    out = [
+        dc.replace(sc, params=tuple(combo))
+        for sc in todo
+        for combo in itertools.product(*axes)
+    ]
+    for sc in out:
+        sc.config(cfg)  # every combination must be a valid setting
+    return out
+
+
 def cmd_monitor(args) -> int:
     from mjx_standup.monitor import MonitorConfig, Scenario, parse_schedule
 
@@ -160,6 +200,13 @@ def cmd_sweep(args) -> int:
     for f in faults:
         _check_fault(f)
     seeds = args.seeds or preset.seeds
+    if args.episodes or args.iterations:  # the sizes asked for, for every case
+        episodes = args.episodes or [None]
+        todo = scenarios(faults, schedules, seeds, episodes)
+    else:  # each case at the preset's size for it
+        episodes = [None]
+        todo = preset.scenarios(faults, schedules, seeds)
+    todo = _varied(todo, args.vary or [], cfg)  # all checked before learning
     run = args.run
     if run is None:
         run = os.path.join(args.out, "learn")
@@ -167,12 +214,6 @@ def cmd_sweep(args) -> int:
         _learned(run, preset)
     elif not os.path.isdir(run):
         raise UserError(f"--run {run}: no such run directory")
-    if args.episodes or args.iterations:  # the sizes asked for, for every case
-        episodes = args.episodes or [None]
-        todo = scenarios(faults, schedules, seeds, episodes)
-    else:  # each case at the preset's size for it
-        episodes = [None]
-        todo = preset.scenarios(faults, schedules, seeds)
     out = os.path.join(args.out, "monitor")
     print(
         f"sweep: {len(todo)} scenarios ({len(faults)} faults x "
@@ -309,6 +350,15 @@ def add_commands(sub) -> None:
     s.add_argument("--bound", type=unit)
     s.add_argument("--epsilon", type=probability)
     s.add_argument("--no-early-stop", action="store_true", dest="no_early_stop")
+    s.add_argument(
+        "--vary",
+        action="append",
+        metavar="NAME=V1,V2",
+        help="run every scenario for each value of a monitoring setting, in the "
+        "same batch (bound, improve_eps, tau, joint_noise_deg, rescale_k, "
+        "precision, rescale, early_stop, repair_ties; repeatable: all "
+        "combinations)",
+    )
     _protocol_options(s)
     s.add_argument("--resume", action="store_true")
     s.add_argument("--force", action="store_true", help="replace earlier results")

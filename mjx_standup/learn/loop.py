@@ -93,16 +93,24 @@ class Rewards:
 
 
 @dataclasses.dataclass(frozen=True)
-class LearnConfig:
+class LearnShape:
+    """The sizes of a learning run: they fix the compiled programs' shapes."""
+
     episodes: int = 100_000
     batch: int = 4096
     max_steps: int = 30
+    counts_capacity: int = 1 << 22
+    warm_passes: int = 5
+    checkpoint_every: int = 10  # batches
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnParams:
+    """The values of a learning run: numbers and rules, no shapes."""
+
     seed: int = 0
     prefix_starts: bool = True
     joint_noise_deg: float = 2.0  # initial joint noise of every episode
-    warm_passes: int = 5
-    counts_capacity: int = 1 << 22
-    checkpoint_every: int = 10  # batches
     alpha: float = 0.5
     gamma: float = 0.9
     epsilon: float = 0.15
@@ -116,6 +124,23 @@ class LearnConfig:
     epsilon_action_decay: float = 1.0
     record_prefix: bool = False  # record the scripted prefix steps (reference: no)
     warm_counts: bool = False  # add the warm-start transitions to M (reference: no)
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnConfig(LearnShape, LearnParams):
+    """Every learning setting (flat, as config.json stores it)."""
+
+    @property
+    def shape(self) -> LearnShape:
+        return LearnShape(
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(LearnShape)}
+        )
+
+    @property
+    def params(self) -> LearnParams:
+        return LearnParams(
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(LearnParams)}
+        )
 
     def validate(self) -> None:
         for name in (

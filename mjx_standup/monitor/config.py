@@ -150,6 +150,10 @@ class Scenario:
     seed: int = 0
     episodes: int | None = None  # None: MonitorConfig.episodes
     iterations: int | None = None  # None: MonitorConfig.iterations
+    # Values of MonitorParams this scenario runs with instead of the config's
+    # (e.g. {"bound": 0.01, "joint_noise_deg": 0.0}): a sweep over them is one
+    # batch, since none of them changes a shape.
+    params: tuple[tuple[str, object], ...] = ()
 
     @property
     def slug(self) -> str:
@@ -157,7 +161,23 @@ class Scenario:
         s = re.sub(r"[^A-Za-z0-9._-]+", "-", self.schedule).strip("-")
         e = "" if self.episodes is None else f"__ep{self.episodes}"
         i = "" if self.iterations is None else f"__it{self.iterations}"
-        return f"{f}__{s}__seed{self.seed}{e}{i}"
+        p = "".join(
+            "__" + re.sub(r"[^A-Za-z0-9._-]+", "-", f"{k}{v}") for k, v in self.params
+        )
+        return f"{f}__{s}__seed{self.seed}{e}{i}{p}"
+
+    def config(self, cfg: MonitorConfig) -> MonitorConfig:
+        """`cfg` with this scenario's parameter values (validated)."""
+        fields = {f.name for f in dataclasses.fields(MonitorParams)}
+        unknown = [k for k, _ in self.params if k not in fields]
+        if unknown:
+            raise MonitorError(
+                f"{', '.join(unknown)}: not a value a scenario may vary "
+                f"({', '.join(sorted(fields))})"
+            )
+        out = dataclasses.replace(cfg, **dict(self.params))
+        out.validate()
+        return out
 
 
 def scenarios(faults, schedules, seeds: int, episodes=(None,)) -> list[Scenario]:

@@ -118,9 +118,15 @@ class _Monitor:
                 "two scenarios are the same (fault, schedule, seed and episodes)"
             )
         self.schedules: list[Schedule] = [parse_schedule(s.schedule) for s in scenarios]
+        # Each scenario's settings: the config with the scenario's own values.
+        self.cfgs = [sc.config(cfg) for sc in scenarios]
         try:
             self.learned: LearnedRun = load_learned(run)
             self.sigma0 = self.learned.policy(cfg.tau)
+            self.sigma0s = [
+                self.sigma0 if c.tau == cfg.tau else self.learned.policy(c.tau)
+                for c in self.cfgs
+            ]
         except (RunError, ValueError) as e:
             raise MonitorError(f"{run}: {e}" if run not in str(e) else str(e)) from None
         self.top = catalogue.top_actions(
@@ -147,7 +153,10 @@ class _Monitor:
         n = self.group.size
         self.params = EnvParams(
             fault=jax.tree_util.tree_map(lambda x: x[jnp.asarray(self.group)], faults),
-            joint_noise=jnp.full(n, math.radians(cfg.joint_noise_deg), jnp.float32),
+            joint_noise=jnp.asarray(
+                [math.radians(self.cfgs[g].joint_noise_deg) for g in self.group],
+                jnp.float32,
+            ),
             friction_scale=jnp.ones(n, jnp.float32),
         )
         self.meta = store.config_json(cfg, scenarios, run, self.specs, self.top)
@@ -188,10 +197,12 @@ class _Monitor:
         cap = _capacity(self.learned.counts[0].size, extra)
         s, a, s2, n = self.learned.counts
         base = M.add(M.Counts.empty(cap), s, a, s2, np.asarray(n, np.float32))
-        if self.cfg.rescale == "load":
-            base = M.rescale(base, self.cfg.rescale_k)
+        counts = [
+            M.rescale(base, c.rescale_k) if c.rescale == "load" else base
+            for c in self.cfgs
+        ]
         k = len(self.scenarios)
-        return _State(0, [self.sigma0] * k, [base] * k, [int(Stop.RUNNING)] * k)
+        return _State(0, list(self.sigma0s), counts, [int(Stop.RUNNING)] * k)
 
     def env_device(self) -> str:
         if self.env.backend == "mujoco":
@@ -213,7 +224,7 @@ class _Monitor:
 
     def check_and_repair(self, g: int, it: int, policy: np.ndarray, counts) -> _Checked:
         """Check σ on the scenario's model, repair it, check the repaired σ."""
-        cfg, ts = self.cfg, time.perf_counter()
+        cfg, ts = self.cfgs[g], time.perf_counter()
         model, w = build_choice_model(
             policy, counts.arrays(), self.learned.special, actions=ACTIONS
         )
@@ -265,7 +276,7 @@ class _Monitor:
         )
 
     def stop_reason(self, g: int, it: int, row: Row) -> Stop:
-        cfg = self.cfg
+        cfg = self.cfgs[g]
         if cfg.early_stop and row.total <= cfg.bound:
             return Stop.BOUND
         if cfg.early_stop and it >= 1 and row.total - row.total_af < cfg.improve_eps:
@@ -275,7 +286,7 @@ class _Monitor:
         return Stop.RUNNING
 
     def iteration(self, st: _State, status, progress) -> None:
-        it, cfg, n = st.done, self.cfg, len(self.scenarios)
+        it, n = st.done, len(self.scenarios)
         total_its = max(self.iterations)
         t0 = time.perf_counter()
         checked: dict[int, _Checked] = {}
@@ -301,8 +312,8 @@ class _Monitor:
             summary = L.episode_summary(rec_np.map(lambda x, c=cols: x[:, c]))
             weight = jnp.asarray(observed & cols[None, :], jnp.float32)
             st.counts[g] = M.add(st.counts[g], rec.s, rec.a, rec.s_next, weight)
-            if cfg.rescale == "iteration":
-                st.counts[g] = M.rescale(st.counts[g], cfg.rescale_k)
+            if self.cfgs[g].rescale == "iteration":
+                st.counts[g] = M.rescale(st.counts[g], self.cfgs[g].rescale_k)
             st.policies[g] = c.repaired
             out = summary["outcomes"]
             row = dataclasses.replace(

@@ -168,8 +168,11 @@ SAME_RUN_KEYS = ("monitor", "scenarios", "run")
 
 def check_same_run(path: str, meta: dict, out: str) -> None:
     """Refuse to resume a run directory made with other settings."""
-    with open(path) as f:
-        saved = json.load(f)
+    try:
+        saved = files.load_json(path)
+    except files.RunFileError as e:
+        raise MonitorError(str(e)) from None
+    meta = json.loads(json.dumps(meta))  # tuples as JSON reads them back
     if {k: saved.get(k) for k in SAME_RUN_KEYS} != {k: meta[k] for k in SAME_RUN_KEYS}:
         raise MonitorError(
             f"{out} holds a monitoring run with other settings; resume it with "
