@@ -7,6 +7,8 @@
 #   bash benchmarks/gpu_paper.sh bench   # reliability, bench_sim in both floats, scaling
 #   bash benchmarks/gpu_paper.sh short   # all of it cut to one call: pipe, a short
 #                                    # learn, a 3-iteration one-seed sweep
+#   bash benchmarks/gpu_paper.sh levers  # MJX step breakdown and cost levers, each
+#                                    # with the stand-up's goal rate
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -85,6 +87,14 @@ standup)
   stage search 150 python3 -m benchmarks.search_standup --robots 32 --verify 256 \
     --finishes 60 --processes 16 --out runs/gpu/search.json
   ;;
+levers)
+  # Issue 12, items 1-2: where an MJX step's time goes and what each lever buys,
+  # with the MuJoCo C backend on the host's cores as the peer in the same call.
+  stage c_peer 60 python3 -m benchmarks.bench_sim --batch 4096 --backends mujoco \
+    --threads 16 --out runs/gpu/c4096.json
+  stage levers 480 python3 -m benchmarks.gpu_levers --batch 4096 \
+    --breakdown-batch 8192 --budget 430 --out runs/gpu/levers.jsonl
+  ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
@@ -109,7 +119,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short or standup)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup or levers)"
   exit 2
   ;;
 esac

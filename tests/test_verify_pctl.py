@@ -192,7 +192,13 @@ def test_the_fast_drn_reader_falls_back_to_naming_a_bad_line(tmp_path):
     np.testing.assert_allclose(again.probs, d.probs)
     lines = (tmp_path / "m.drn").read_text().splitlines()
     at = next(i for i, ln in enumerate(lines) if ln.strip().startswith("state 3"))
-    for bad in ("\t\tgarbage", "\t\t5 : x", "\t\t5 : 1.5"):
+    for bad in (
+        "\t\tgarbage",
+        "\t\t5 : x",
+        "\t\t5 : 1.5",
+        "\t\t5",
+        "\t\t1 : 0.5 2 : 0.5",
+    ):
         broken = lines[: at + 2] + [bad] + lines[at + 2 :]
         (tmp_path / "b.drn").write_text("\n".join(broken) + "\n")
         with pytest.raises(ModelFileError, match=f"b.drn:{at + 3}"):

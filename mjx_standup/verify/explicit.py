@@ -417,76 +417,79 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
     return out
 
 
-_DRN_ACTION = re.compile(r"^[ \t]*action[ \t]+\S+[ \t]*$", re.M)
-_DRN_NONBLANK = re.compile(r"^[ \t]*\S", re.M)
-_DRN_BLANK = re.compile(r"\n[ \t]*\n")
-_DRN_TRANSITION = re.compile(r"^[ \t]*(\d+)[ \t]*:[ \t]*(\S+)[ \t]*$", re.M)
+_DRN_STATE = re.compile(r"^[ \t]*state[ \t]+(\S+)[ \t]*([^\n]*)$", re.M)
+_TWO_COLONS = re.compile(r":[^\n]*:")
+_DRN_NOT_TRANSITION = re.compile(r"^[ \t]*(?:state|action)\b[^\n]*$", re.M)
 
 
 def _drn_body_fast(lines, model_at, n_states):
     """The DRN model body, vectorised: (src, dst, prob, line numbers, labels,
-    rewards), or None for anything unusual (then read line by line). The body
-    is cut at its `state` lines; transitions are matched in one pass."""
+    rewards), or None for anything unusual (then read line by line). State lines
+    are matched in one pass, the transitions parsed by NumPy in C."""
     body = "\n".join(lines[model_at:])
     if "//" in body:
         return None
+    states = _DRN_STATE.findall(body)
+    if not states:
+        return None
     chunks = ("\n" + body).split("\nstate ")
-    if chunks[0].strip():
-        return None  # something before the first state
-    chunks = chunks[1:]
-    if not chunks:
+    if len(chunks) != len(states) + 1 or chunks[0].strip():
+        return None  # something before the first state, or an indented state line
+    counts = [c.count(":") for c in chunks[1:]]
+    ids = np.asarray([int(sid) if sid.isdigit() else -1 for sid, _ in states])
+    if ids.min() < 0 or ids.max() >= n_states:
         return None
     labels: dict[str, set[int]] = {}
     rewards: dict[int, float] = {}
-    ids, counts, line_of_state = [], [], []
-    line = model_at + 1  # 1-based number of the first body line
-    for chunk in chunks:
-        head, _, rest = chunk.partition("\n")
-        parts = head.split(None, 1)
-        if not parts or not parts[0].isdigit():
-            return None
-        sid = int(parts[0])
-        if sid >= n_states:
-            return None
-        tail = parts[1] if len(parts) > 1 else ""
+    for (_, tail), s in zip(states, ids.tolist()):
+        if not tail:
+            continue
         if tail.startswith("["):
             close = tail.find("]")
             if close < 0:
                 return None
             try:
-                rewards[sid] = float(tail[1:close].split(",")[0])
+                rewards[s] = float(tail[1:close].split(",")[0])
             except ValueError:
                 return None
             tail = tail[close + 1 :]
+        if ":" in tail:
+            return None
         for name in tail.split():
-            labels.setdefault(name, set()).add(sid)
-        n_lines = chunk.count("\n") + 1
-        k = rest.count(":")
-        ids.append(sid)
-        counts.append(k)
-        line_of_state.append(line)
-        line += n_lines
-    found = _DRN_TRANSITION.findall(body)
-    if len(found) != sum(counts):
+            labels.setdefault(name, set()).add(s)
+    rest = _DRN_NOT_TRANSITION.sub("", body)
+    n_trans = sum(counts)
+    if rest.count(":") != n_trans:
         return None
-    # Every non-blank line is a state, an action or a transition line.
-    actions = body.count("action")
-    if actions != len(_DRN_ACTION.findall(body)) if actions > len(ids) else False:
+    # One transition a line: every value is read below, and no line holds two.
+    if _TWO_COLONS.search(rest):
         return None
-    text = body.rstrip()
-    blank = _DRN_BLANK.search(text) is not None
-    nonblank = len(_DRN_NONBLANK.findall(text)) if blank else text.count("\n") + 1
-    if nonblank != len(ids) + actions + len(found):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a value NumPy cannot read: fall back
+        try:
+            values = np.fromstring(rest.replace(":", " "), sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    if values.size != 2 * n_trans:
         return None
-    dst = _ids([d for d, _ in found])
-    prob = _probs([p for _, p in found])
-    if dst is None or prob is None:
+    dst_f, prob = values[0::2], values[1::2]
+    if not np.all((dst_f >= 0) & (dst_f == np.floor(dst_f))):
         return None
-    src = np.repeat(np.asarray(ids, np.int64), counts)
-    # Line numbers only for messages: a transition's state's line plus its place.
-    first = np.repeat(np.asarray(line_of_state), counts)
+    if not np.all(np.isfinite(prob) & (prob >= 0) & (prob <= 1)):
+        return None
+    src = np.repeat(ids.astype(np.int64), counts)
+    # Line numbers only for messages: each state line and the lines after it.
+    n_lines = [c.count("\n") + 1 for c in chunks[1:]]
+    first = model_at + 1 + np.concatenate([[0], np.cumsum(n_lines)[:-1]])
     offs = np.arange(src.size) - np.repeat(np.cumsum([0] + counts[:-1]), counts)
-    return src, dst, prob, first + 2 + offs, labels, rewards
+    return (
+        src,
+        dst_f.astype(np.int64),
+        prob,
+        np.repeat(first, counts) + 2 + offs,
+        (labels),
+        rewards,
+    )
 
 
 def read_mdp_tra(path: str | os.PathLike, *, normalize: bool = False) -> ExplicitMdp:
