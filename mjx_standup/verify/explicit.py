@@ -106,6 +106,17 @@ def _triples(texts: list[str]):
     return a, b, p
 
 
+class _FirstLine:
+    """The line of each row's first entry, looked up only for a message."""
+
+    def __init__(self, rows, where):
+        self.rows, self.where = np.asarray(rows), np.asarray(where)
+
+    def get(self, r):
+        hit = np.flatnonzero(self.rows == r)
+        return int(self.where[hit[0]]) if hit.size else None
+
+
 def _check_rows(path, rows, probs, row_lines, n_rows, normalize):
     """Refuse (or normalise) rows whose probabilities do not sum to one."""
     sums = np.bincount(rows, weights=probs, minlength=n_rows)
@@ -222,8 +233,7 @@ def read_tra(
             f"deadlock: state {missing[0]} has no outgoing transition "
             f"({missing.size} such states)",
         )
-    first_line = {int(s): int(w) for s, w in zip(src_a[::-1], where_a[::-1])}
-    prob_a = _check_rows(path, src_a, prob_a, first_line, n, normalize)
+    prob_a = _check_rows(path, src_a, prob_a, _FirstLine(src_a, where_a), n, normalize)
     return n, src_a, dst_a, prob_a
 
 
@@ -403,8 +413,9 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
     src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
     prob_a = np.asarray(prob, np.float64)
     where = np.asarray(where)
-    first_line = {int(s): int(w) for s, w in zip(src_a[::-1], where[::-1])}
-    prob_a = _check_rows(path, src_a, prob_a, first_line, n_states, normalize)
+    prob_a = _check_rows(
+        path, src_a, prob_a, _FirstLine(src_a, where), n_states, normalize
+    )
     init = labels.get("init", set())
     if not init:
         raise ModelFileError(path, None, "no state is labelled 'init'")
