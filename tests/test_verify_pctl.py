@@ -171,15 +171,22 @@ def test_cli_properties_and_their_errors(tmp_path):
     res = json.loads(out.stdout)
     assert set(res["reach"]) == set(props)
     assert all(v["agrees"] for v in res["storm"].values())
+    import contextlib
+    import io
+
+    from mjx_standup.cli import main
+
     for bad, words in (
         ('P=? [F "nope"]', "no label 'nope'"),
         ("P=? [F", "expected"),
         ('P=? [X "a"]', "not supported"),
         ('R=? [F "a"]', "no state rewards"),
     ):
-        proc = check(*files, "--property", bad)
-        lines = proc.stderr.strip().splitlines()
-        assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], lines
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            status = main(["check", *files, "--property", bad])
+        lines = err.getvalue().strip().splitlines()
+        assert status == 2 and len(lines) == 1 and words in lines[0], lines
 
 
 def test_the_fast_drn_reader_falls_back_to_naming_a_bad_line(tmp_path):
