@@ -143,6 +143,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import stormpy
 
+    from mjx_standup.verify.check import agrees_with_storm
+
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for scale in args.scale:
@@ -152,8 +154,7 @@ def main(argv=None):
                 ours_ip, ip_s = run_ours_inprocess(path)
                 ours, wall = run_ours_cli(path)
                 agree = all(
-                    abs(ours["reach"][k] - v)
-                    <= ours["bounds"][k] + 2e-6 * abs(v) + 1e-12
+                    agrees_with_storm(ours["reach"][k], v, ours["bounds"][k])
                     for k, v in storm["values"].items()
                 )
                 row = dict(

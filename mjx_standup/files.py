@@ -146,32 +146,19 @@ def _why(e: BaseException) -> str:
 COUNT_FIELDS = ("s", "a", "s_next", "n")
 
 
-def counts_arrays(arrays, overflow: float = 0.0, prefix: str = "") -> dict:
-    """The counts format's arrays for (s, a, s_next, n), keys under `prefix`."""
-    s, a, s2, n = arrays
-    return {
-        f"{prefix}s": np.asarray(s),
-        f"{prefix}a": np.asarray(a),
-        f"{prefix}s_next": np.asarray(s2),
-        f"{prefix}n": np.asarray(n),
-        f"{prefix}overflow": np.float64(overflow),
-    }
-
-
 def save_counts(path: str | os.PathLike, arrays, overflow: float = 0.0) -> None:
     """counts.npz: (s, a, s_next, n) rows and the overflow, atomically."""
-    save_npz(path, **counts_arrays(arrays, overflow))
+    fields = {k: np.asarray(x) for k, x in zip(COUNT_FIELDS, arrays)}
+    save_npz(path, **fields, overflow=np.float64(overflow))
 
 
-def read_counts(
-    z, n_states: int, n_actions: int, prefix: str = "", source: str = "counts"
-) -> tuple:
-    """(s, a, s_next, n) from a loaded counts file (or a checkpoint's prefix),
-    checked: one row each, whole ids in range, counts finite and ≥ 0."""
-    missing = [f"{prefix}{k}" for k in COUNT_FIELDS if f"{prefix}{k}" not in z]
+def read_counts(z, n_states: int, n_actions: int, source: str = "counts") -> tuple:
+    """(s, a, s_next, n) from a loaded counts file, checked: one row each, whole
+    ids in range, counts finite and ≥ 0."""
+    missing = [k for k in COUNT_FIELDS if k not in z]
     if missing:
         raise RunFileError(source, f"lacks {', '.join(missing)}")
-    s, a, s2, n = (np.asarray(z[f"{prefix}{k}"]) for k in COUNT_FIELDS)
+    s, a, s2, n = (np.asarray(z[k]) for k in COUNT_FIELDS)
     if not (s.ndim == a.ndim == s2.ndim == n.ndim == 1) or not (
         s.size == a.size == s2.size == n.size
     ):

@@ -205,6 +205,15 @@ def _jax_reach(dtmc, props, precision, method):
     return jax_reach(dtmc, np.stack(masks), epsilon=precision, method=method)
 
 
+def agrees_with_storm(ours, theirs, bound):
+    """Within our certified bound plus Storm's default precision (relative 2e-6:
+    its value iteration is not exact); both infinite also agrees."""
+    ours, theirs = np.asarray(ours, np.float64), np.asarray(theirs, np.float64)
+    tol = bound + 2e-6 * np.maximum(np.abs(theirs), 1e-300) + 1e-12
+    both_inf = np.isinf(theirs) & np.isinf(ours)
+    return bool(np.all(both_inf | (np.abs(theirs - ours) <= tol)))
+
+
 def storm_agreement(fc: FileCheck) -> dict:
     """Storm's answer for every checked property at each initial state and whether
     it lies within our certified bound (raises verify.storm.StormUnavailable
@@ -216,10 +225,10 @@ def storm_agreement(fc: FileCheck) -> dict:
         theirs = storm_check(fc.dtmc, p.text)
         ours = np.array([r.at(s) for s in fc.inits])
         vals = np.array([theirs[s] for s in fc.inits])
-        tol = r.bound + 2e-6 * np.maximum(np.abs(vals), 1e-300) + 1e-12
-        both_inf = np.isinf(vals) & np.isinf(ours)
-        agrees = bool(np.all(both_inf | (np.abs(vals - ours) <= tol)))
-        out[name] = {"value": float(vals[0]), "agrees": agrees}
+        out[name] = {
+            "value": float(vals[0]),
+            "agrees": agrees_with_storm(ours, vals, r.bound),
+        }
     return out
 
 

@@ -370,14 +370,33 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
             break
     if n_states is None or model_at is None:
         raise ModelFileError(path, None, "missing '@nr_states' or '@model'")
-    fast = _drn_body_fast(lines, model_at, n_states)
-    if fast is not None:
-        src, dst, prob, where, labels, rewards = fast
-        model_at = len(lines)  # skip the line-by-line reading below
-    else:
-        src, dst, prob, where = [], [], [], []
-        labels: dict[str, set[int]] = {}
-        rewards: dict[int, float] = {}
+    src, dst, prob, where, labels, rewards = _drn_body_fast(
+        lines, model_at, n_states
+    ) or _drn_body(path, lines, model_at, n_states)
+    src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
+    prob_a = np.asarray(prob, np.float64)
+    where = np.asarray(where)
+    prob_a = _check_rows(
+        path, src_a, prob_a, _FirstLine(src_a, where), n_states, normalize
+    )
+    init = labels.get("init", set())
+    if not init:
+        raise ModelFileError(path, None, "no state is labelled 'init'")
+    lab = {k: np.array(sorted(v), np.int64) for k, v in labels.items()}
+    out = Dtmc.from_coo(n_states, src_a, dst_a, prob_a, labels=lab, init=min(init))
+    if rewards:
+        r = np.zeros(n_states)
+        r[list(rewards)] = list(rewards.values())
+        out = dataclasses.replace(out, rewards=r)
+    return out
+
+
+def _drn_body(path, lines, model_at, n_states):
+    """The DRN model body read line by line, every problem named with its line:
+    (src, dst, prob, line numbers, labels, rewards)."""
+    src, dst, prob, where = [], [], [], []
+    labels: dict[str, set[int]] = {}
+    rewards: dict[int, float] = {}
     state = -1
     for i in range(model_at, len(lines)):
         text = lines[i].strip()
@@ -410,22 +429,7 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
             where.append(i + 1)
         else:
             raise ModelFileError(path, i + 1, f"cannot read {text!r}")
-    src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
-    prob_a = np.asarray(prob, np.float64)
-    where = np.asarray(where)
-    prob_a = _check_rows(
-        path, src_a, prob_a, _FirstLine(src_a, where), n_states, normalize
-    )
-    init = labels.get("init", set())
-    if not init:
-        raise ModelFileError(path, None, "no state is labelled 'init'")
-    lab = {k: np.array(sorted(v), np.int64) for k, v in labels.items()}
-    out = Dtmc.from_coo(n_states, src_a, dst_a, prob_a, labels=lab, init=min(init))
-    if rewards:
-        r = np.zeros(n_states)
-        r[list(rewards)] = list(rewards.values())
-        out = dataclasses.replace(out, rewards=r)
-    return out
+    return src, dst, prob, where, labels, rewards
 
 
 _DRN_STATE = re.compile(r"^[ \t]*state[ \t]+(\S+)[ \t]*([^\n]*)$", re.M)

@@ -27,12 +27,19 @@ def _reachable(adj_t: sp.csr_matrix, seeds: np.ndarray) -> np.ndarray:
     return out[:n]
 
 
-def reachable_from(matrix: sp.csr_matrix, sources: np.ndarray) -> np.ndarray:
-    """States reachable from any of `sources` (a mask) along edges with P > 0."""
+def _pattern(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """The edges with P > 0, as a 0/1 CSR copy."""
     m = matrix.tocsr(copy=True)
     m.data = (m.data > 0).astype(np.float64)
     m.eliminate_zeros()
-    return _reachable(m.tocsr(), np.asarray(sources, bool))
+    return m
+
+
+def reachable_from(matrix: sp.csr_matrix, sources: np.ndarray) -> np.ndarray:
+    """States reachable from any of `sources` (a mask) along edges with P > 0."""
+    # _reachable searches backwards over a transposed adjacency: given the forward
+    # one, it finds the states reachable from the seeds.
+    return _reachable(_pattern(matrix), np.asarray(sources, bool))
 
 
 def prob01(matrix: sp.csr_matrix, target: np.ndarray, avoid=None):
@@ -41,9 +48,7 @@ def prob01(matrix: sp.csr_matrix, target: np.ndarray, avoid=None):
     not targets are absorbing and count as failure."""
     target = np.asarray(target, bool)
     stop = target if avoid is None else target | np.asarray(avoid, bool)
-    m = matrix.tocsr(copy=True)
-    m.data = (m.data > 0).astype(np.float64)
-    m.eliminate_zeros()
+    m = _pattern(matrix)
     # Targets (and avoided states) are absorbing for the property.
     keep = np.repeat(~stop, np.diff(m.indptr))
     m.data = m.data * keep

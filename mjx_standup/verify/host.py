@@ -77,12 +77,8 @@ def _interval(a, c, lo, up, epsilon, max_sweeps, clip=(0.0, 1.0)):
     """Interval iteration y ← (A_off y + c) / (1 − A_ss) from sound (lo, up)."""
     diag = a.diagonal()
     off = (a - sp.diags(diag)).tocsr()
-    out = np.asarray(off.sum(axis=1)).ravel()  # leaving mass, off the diagonal
     stay = np.maximum(1.0 - diag, 0.0)
-    # 1 − A_ss loses precision on near-one self-loops; the row's leaving mass plus
-    # what exits the maybe block is the same quantity summed from small terms.
     scale = np.where(stay > 0, stay, np.finfo(float).tiny)
-    del out
     k = 0
     while np.max(up - lo, initial=0.0) > 2 * epsilon and k < max_sweeps:
         lo = np.maximum(lo, (off @ lo + c) / scale)
@@ -121,6 +117,13 @@ def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
     return lo, up, k, method
 
 
+def _live(matrix: sp.csr_matrix, inits) -> np.ndarray:
+    """The states reachable from the initial states `inits` (ids)."""
+    start = np.zeros(matrix.shape[0], bool)
+    start[np.asarray(inits, np.int64)] = True
+    return reachable_from(matrix, start)
+
+
 def until(
     matrix: sp.csr_matrix,
     target: np.ndarray,
@@ -133,11 +136,8 @@ def until(
     """P((¬avoid) U target), or P(F target) without `avoid`, from every state
     reachable from `inits` (a list of state ids)."""
     t0 = time.perf_counter()
-    n = matrix.shape[0]
     target = np.asarray(target, bool)
-    start = np.zeros(n, bool)
-    start[np.asarray(inits, np.int64)] = True
-    live = reachable_from(matrix, start)
+    live = _live(matrix, inits)
     no, yes = prob01(matrix, target, avoid=avoid)
     maybe = live & ~no & ~yes
     idx = np.flatnonzero(maybe)
@@ -145,11 +145,14 @@ def until(
     a = sub[:, idx].tocsr()
     c = np.asarray(sub[:, np.flatnonzero(yes)].sum(axis=1)).ravel()
     lo_m, up_m, k, method = _solve_block(a, c, epsilon, max_sweeps)
-    return _result(n, live, yes, idx, lo_m, up_m, epsilon, k, method, t0)
+    fixed = np.where(yes, 1.0, 0.0)
+    return _result(fixed, live, idx, lo_m, up_m, epsilon, k, method, t0)
 
 
-def _result(n, live, yes, idx, lo_m, up_m, epsilon, k, method, t0, fill=0.0):
-    lower = np.where(yes, 1.0, fill)
+def _result(fixed, live, idx, lo_m, up_m, tolerance, k, method, t0):
+    """The ReachResult with `fixed` values outside the solved block `idx`, the
+    block's certified bounds, NaN where the initial states cannot reach."""
+    lower = fixed.astype(np.float64)
     upper = lower.copy()
     lower[idx], upper[idx] = lo_m, up_m
     lower[~live], upper[~live] = np.nan, np.nan
@@ -159,7 +162,7 @@ def _result(n, live, yes, idx, lo_m, up_m, epsilon, k, method, t0, fill=0.0):
         lower=lower,
         upper=upper,
         bound=bound,
-        certified=bound <= epsilon,
+        certified=bound <= tolerance,
         iterations=int(k),
         method=method,
         seconds=time.perf_counter() - t0,
@@ -176,12 +179,9 @@ def bounded_until(
 ) -> ReachResult:
     """P((¬avoid) U≤k target): k mat-vecs; the bound is their rounding."""
     t0 = time.perf_counter()
-    n = matrix.shape[0]
     target = np.asarray(target, bool)
     stop = target if avoid is None else target | np.asarray(avoid, bool)
-    start = np.zeros(n, bool)
-    start[np.asarray(inits, np.int64)] = True
-    live = reachable_from(matrix, start)
+    live = _live(matrix, inits)
     x = target.astype(np.float64)
     go = ~stop
     for _ in range(steps):
@@ -216,30 +216,13 @@ def reward_to_reach(
     earned in each state before leaving it, as Storm's R=? [F target]); +inf
     where P(F target) < 1. The bound is absolute, on the finite values."""
     t0 = time.perf_counter()
-    n = matrix.shape[0]
     target = np.asarray(target, bool)
-    start = np.zeros(n, bool)
-    start[np.asarray(inits, np.int64)] = True
-    live = reachable_from(matrix, start)
-    _, yes = prob01(matrix, target)
-    finite = yes  # P(F target) = 1
-    maybe = live & finite & ~target
-    idx = np.flatnonzero(maybe)
+    live = _live(matrix, inits)
+    _, finite = prob01(matrix, target)  # P(F target) = 1: a finite reward
+    idx = np.flatnonzero(live & finite & ~target)
     a = matrix[idx][:, idx].tocsr()
     c = np.asarray(rewards, np.float64)[idx]
     lo_m, up_m, k, method = _solve_block(a, c, epsilon, max_sweeps, clip=None)
-    lower = np.where(finite, 0.0, np.inf)
-    upper = lower.copy()
-    lower[idx], upper[idx] = lo_m, up_m
-    lower[~live], upper[~live] = np.nan, np.nan
-    bound = float(np.max(up_m - lo_m, initial=0.0) / 2)
-    return ReachResult(
-        values=(lower + upper) / 2,
-        lower=lower,
-        upper=upper,
-        bound=bound,
-        certified=bound <= epsilon * max(1.0, float(np.max(np.abs(up_m), initial=0))),
-        iterations=int(k),
-        method=method,
-        seconds=time.perf_counter() - t0,
-    )
+    fixed = np.where(finite, 0.0, np.inf)
+    tolerance = epsilon * max(1.0, float(np.max(np.abs(up_m), initial=0)))
+    return _result(fixed, live, idx, lo_m, up_m, tolerance, k, method, t0)

@@ -176,7 +176,6 @@ def check(
     m = dtmc.matrix()
     n = dtmc.n_states
     labels = dtmc.all_labels()
-    labels.update({k: v for k, v in dtmc.labels.items()})
     right = states(prop.right, labels, n)
     if prop.kind == "R":
         if rewards is None:
