@@ -9,6 +9,9 @@
 #                                    # learn, a 3-iteration one-seed sweep
 #   bash benchmarks/gpu_paper.sh levers  # MJX step breakdown and cost levers, each
 #                                    # with the stand-up's goal rate
+#   bash benchmarks/gpu_paper.sh stream  # the paper pipe on MuJoCo C (host cores) and
+#                                    # on MJX streamed; one learning batch
+#                                    # streamed and in lockstep (same seeds)
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -95,6 +98,19 @@ levers)
   stage levers 480 python3 -m benchmarks.gpu_levers --batch 4096 \
     --breakdown-batch 8192 --budget 430 --out runs/gpu/levers.jsonl
   ;;
+stream)
+  # Issue 12, item 3: no lockstep. The pipe on the host's cores gives the states.
+  stage pipe_c 150 $MJX --backend mujoco statespace --preset paper \
+    --out runs/gpu/learn --json
+  mkdir -p runs/gpu/lock && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
+    runs/gpu/lock/ 2>/dev/null
+  stage learn_stream 170 $MJX --backend mjx learn --preset paper --episodes 8192 \
+    --checkpoint-every 1 --out runs/gpu/learn --json
+  stage learn_lockstep 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
+    --lockstep --checkpoint-every 1 --out runs/gpu/lock --json
+  stage pipe_mjx 150 $MJX --backend mjx statespace --preset paper \
+    --out runs/gpu/pipe_mjx --json
+  ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
@@ -119,7 +135,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup or levers)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers or stream)"
   exit 2
   ;;
 esac

@@ -145,27 +145,41 @@ def test_repair_reads_a_learning_run(learned_run):
     assert abs(x.at(dtmc.init) - res["before"]) <= x.bound + 1e-9
 
 
-def test_play_in_chunks_puts_every_robot_back_in_its_place(
+def test_streamed_episodes_equal_the_lockstep_program(
     mjx_env, tiny_states, learn_cfg, monkeypatch
 ):
-    """6 robots in chunks of 4 (the second padded) equal the same robots played
-    by the 4-robot program directly (on a CPU in float64 play chunks; see
-    loop.CPU_FLOAT64_CHUNK)."""
+    """6 episodes (one with a dead knee, frictions 0.8..1.2) streamed in chunks of 4
+    (the second padded) through 2 robots that take the episodes in turn equal the
+    same episodes played by the lockstep program chunk by chunk, step by step (on
+    a CPU in float64 play chunks; see loop.CPU_FLOAT64_CHUNK). The default, one
+    robot an episode, is the same program with as many robots as episodes (the
+    sharded learning run of tests/test_shard.py plays it)."""
+    import dataclasses
+    import math
+
     import jax
     import jax.numpy as jnp
 
     from mjx_standup.learn import qlearn
     from mjx_standup.sim.env import EnvParams
+    from mjx_standup.sim.faults import parse_fault
 
     monkeypatch.setattr(loop, "CPU_FLOAT64_CHUNK", learn_cfg.batch)
     assert loop.chunk_size(6) == learn_cfg.batch == 4
     table, grid, _ = pipe.load(tiny_states)
     q = qlearn.init(int(table.n))[None]
     keys = jax.random.split(jax.random.PRNGKey(5), 6)
-    params = loop.per_robot(EnvParams.default(), 6)
+    faults = ["none", "actuator:left_knee"] + ["none"] * 4
+    params = [EnvParams.default(parse_fault(f), math.radians(2)) for f in faults]
+    params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
+    params = dataclasses.replace(
+        params, friction_scale=jnp.linspace(0.8, 1.2, 6).astype(jnp.float32)
+    )
     kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1)
     group = jnp.zeros(6, jnp.int32)
-    whole = loop.play(mjx_env, keys, q, group, params, table, grid, **kw)
+    streamed = loop.play(mjx_env, keys, q, group, params, table, grid, slots=2, **kw)
+    valid = np.asarray(streamed.valid)
+    assert valid.sum(0).min() >= 1 and valid.sum() > 6  # not only one-step episodes
     for idx in ([0, 1, 2, 3], [4, 5, 5, 5]):
         i = jnp.asarray(idx)
         part = loop.play(
@@ -176,13 +190,16 @@ def test_play_in_chunks_puts_every_robot_back_in_its_place(
             jax.tree_util.tree_map(lambda x, i=i: x[i], params),
             table,
             grid,
+            lockstep=True,
             **kw,
         )
         cols = sorted(set(idx))
-        for w, p in zip(whole, part):
-            np.testing.assert_array_equal(
-                np.asarray(w)[:, cols], np.asarray(p)[:, : len(cols)]
-            )
+        ok = np.asarray(part.valid)[:, : len(cols)]
+        np.testing.assert_array_equal(valid[:, cols], ok)
+        for name in loop.Episodes._fields:
+            want = np.where(ok, np.asarray(getattr(part, name))[:, : len(cols)], 0)
+            have = np.where(ok, np.asarray(getattr(streamed, name))[:, cols], 0)
+            np.testing.assert_array_equal(have, want, err_msg=name)
 
 
 def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_cfg):
@@ -208,7 +225,8 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
     params = dataclasses.replace(
         params, friction_scale=jnp.asarray([0.8, 0.95, 1.05, 1.2], jnp.float32)
     )
-    kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1)
+    # MJX streams the episodes through 2 robots (the program of the test above).
+    kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1, slots=2)
     group = jnp.zeros(4, jnp.int32)
     rec = [
         loop.play(env, keys, q, group, params, table, grid, **kw)

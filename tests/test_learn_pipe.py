@@ -7,7 +7,7 @@ import pytest
 
 from mjx_standup.learn import mapper, pipe
 
-# 2 x 2 branch rows, on MuJoCo C (the MJX pipe: the last test).
+# 2 x 2 branch rows, on MuJoCo C (the MJX pipe: tests/test_shard.py).
 CFG = pipe.PipeConfig(prefixes=2, actions=(475, 579), repetitions=2, seed=3)
 
 

@@ -83,9 +83,10 @@ def test_sharded_learning_gives_the_same_q_and_counts(sharded, learned_run):
     assert lines[0] == lines[1] and len(lines[0]) > 1
 
 
-def test_sharded_episode_program_has_no_collectives(sharded):
-    """Each device plays its robots to the end alone: no all-gather (nor any
-    other collective) per step in the compiled program."""
+def test_sharded_programs_have_no_collectives(sharded):
+    """Each device streams its episodes (and its pipe branches) through its own
+    robots to the end alone: no all-gather (nor any other collective) per step in
+    the compiled programs."""
     _, report = sharded
     assert report["batch"] % 4 == 0
     assert report["collectives"] == {

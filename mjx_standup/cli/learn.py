@@ -110,7 +110,8 @@ def _given(args) -> dict:
     from mjx_standup.learn import loop
 
     values = {}
-    for name in ("episodes", "batch", "max_steps", "seed", "checkpoint_every"):
+    for name in ("episodes", "batch", "max_steps", "seed", "checkpoint_every",
+                 "slots"):  # fmt: skip
         v = getattr(args, name)
         if v is not None:
             values[name] = v
@@ -122,7 +123,7 @@ def _given(args) -> dict:
         values["decay_every"] = args.decay_every or None
     if args.epsilon_action_decay is not None:
         values["epsilon_action_decay"] = args.epsilon_action_decay
-    for name in ("record_prefix", "warm_counts"):
+    for name in ("record_prefix", "warm_counts", "lockstep"):
         if getattr(args, name):
             values[name] = True
     return values
@@ -190,7 +191,17 @@ def add_commands(sub) -> None:
     r.add_argument("--out", required=True, metavar="RUN", help="run directory")
     r.add_argument("--preset", choices=PRESET_NAMES, default="tiny")
     r.add_argument("--episodes", type=count(MAX_EPISODES))
-    r.add_argument("--batch", type=count(1_000_000), help="robots in lockstep")
+    r.add_argument("--batch", type=count(1_000_000), help="episodes learned from one Q")
+    r.add_argument(
+        "--slots",
+        type=count(1_000_000),
+        help="MJX robots that stream a batch's episodes (default: one an episode)",
+    )
+    r.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="MJX: one robot an episode, every action waiting for the slowest",
+    )
     r.add_argument("--max-steps", type=count(1000), dest="max_steps")
     r.add_argument("--seed", type=seed)
     r.add_argument(

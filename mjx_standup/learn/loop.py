@@ -1,12 +1,14 @@
-"""Batched ε-greedy Q-learning on the pipe: B robots in lockstep, one jitted batch.
+"""Batched ε-greedy Q-learning on the pipe: B episodes with one Q, one jitted batch.
 
-One *batch* = B episodes played side by side in a `lax.scan` of `max_steps` actions:
-each step maps every robot's observation to a state id (mapper.py), picks ε-greedy
-actions from Q (all 729 increment actions), steps the MJX environment, maps the
-result, and records (s, a, r, s', done). A robot's episode ends at a terminal state
-(goal, fallen, collided, far) or at the step cap; later steps are padding. After the
-scan the batch's transitions update Q once (qlearn.update: duplicates averaged) and
-are added to the observation counts.
+One *batch* = B episodes of at most `max_steps` actions, played with the same Q:
+each step maps a robot's observation to a state id (mapper.py), picks an ε-greedy
+action from Q (all 729 increment actions), steps the environment, maps the result,
+and records (s, a, r, s', done) in a [T, B] record. An episode ends at a terminal
+state (goal, fallen, collided, far) or at the step cap; later steps are padding. On
+MJX the episodes stream through a fixed set of simulated robots one control period
+at a time, so no robot waits for another (`_stream_fn`; `_episode_fn` is the
+lockstep program, kept as the reference). After the batch its transitions update Q
+once (qlearn.update: duplicates averaged) and are added to the observation counts.
 
 The schedule is a function of the episodes played, whatever the batch size (the
 paper's: α and ε ×0.999 per 40 episodes while > 0.1, `decay_every`): episode e of
@@ -48,6 +50,7 @@ from mjx_standup.learn import counts as M
 from mjx_standup.learn import qlearn
 from mjx_standup.learn.mapper import StateTable, map_states
 from mjx_standup.sim import constants as C
+from mjx_standup.sim import robots as rb
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.scripted import SCRIPTED
 
@@ -102,6 +105,14 @@ class LearnShape:
     counts_capacity: int = 1 << 22
     warm_passes: int = 5
     checkpoint_every: int = 10  # batches
+    # How MJX plays a batch (`play`); neither changes a result, so a resumed run
+    # may change them (EXECUTION_FIELDS): robots simulated (0: one per episode),
+    # and the lockstep program instead of streaming.
+    slots: int = 0
+    lockstep: bool = False
+
+
+EXECUTION_FIELDS = ("slots", "lockstep")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,8 +164,10 @@ class LearnConfig(LearnShape, LearnParams):
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if not self.joint_noise_deg >= 0:
             raise ValueError(f"joint_noise_deg must be ≥ 0, got {self.joint_noise_deg}")
-        if self.warm_passes < 0 or self.checkpoint_every < 1:
-            raise ValueError("warm_passes must be ≥ 0 and checkpoint_every ≥ 1")
+        if self.warm_passes < 0 or self.checkpoint_every < 1 or self.slots < 0:
+            raise ValueError(
+                "warm_passes and slots must be ≥ 0 and checkpoint_every ≥ 1"
+            )
         if not (0 < self.alpha <= 1 and 0 <= self.gamma < 1 and 0 <= self.epsilon <= 1):
             raise ValueError("need 0 < alpha ≤ 1, 0 ≤ gamma < 1, 0 ≤ epsilon ≤ 1")
         for name, v in dataclasses.asdict(self.rewards).items():
@@ -231,13 +244,14 @@ def _streams(keys, start_mode):
 
 
 def _choose(values, group, sid, k_act, t, epsilon, sample_mode, start, action_decay):
-    """The actions [B] of step t: the scripted step while t < start, else ε-greedy
+    """The actions [B] of step t (one for all, or [B]): the scripted step while
+    t < start, else ε-greedy
     on the rows (sample_mode 0; the reset action excluded; robot b explores with
     ε[b]·action_decay^(t − start)) or a draw from them (sample_mode 1: rows are σ)."""
     scripted = jnp.asarray(SCRIPTED, jnp.int32)
     rows = values[group, sid]
     allowed = jnp.ones(rows.shape, bool).at[:, C.RESET_ACTION].set(False)
-    k_t = jax.vmap(lambda k: jax.random.fold_in(k, t))(k_act)
+    k_t = jax.vmap(jax.random.fold_in)(k_act, jnp.broadcast_to(t, sid.shape))
     own = jnp.maximum(t - start, 0).astype(jnp.float32)
     eps = epsilon * jnp.power(action_decay, own)
     greedy = jax.vmap(
@@ -312,6 +326,109 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     return shard.program(run, mesh, in_specs, P(None, shard.AXIS))
 
 
+@functools.lru_cache(maxsize=8)
+def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
+               mesh=None):  # fmt: skip
+    """Jitted, same arguments and `Episodes` record as `_episode_fn`, with no
+    lockstep: `slots` robots (per device) play the B episodes, one control period
+    (`StandupEnv.advance`) per loop iteration. A robot whose action has ended
+    records its step and picks its next action at once; a robot whose episode has
+    ended takes the next episode not yet started (reset from that episode's key and
+    params). So no robot waits for the slowest of the batch, neither within an
+    action nor within an episode, and the loop ends when the last episode does.
+
+    Every episode depends only on its own key, params and the action table, as
+    in `_episode_fn`, so both programs give the same record (tested)."""
+    reset = jax.vmap(env.reset)
+    begin = jax.vmap(env.begin)
+    advance = jax.vmap(env.advance)
+    finish = jax.vmap(env.finish)
+    instant = jax.vmap(env.instant)
+
+    def run(keys, values, group, epsilon, sample_mode, start_mode, action_decay,
+            table, grid, params):  # fmt: skip
+        k_reset, k_act, start = _streams(keys, start_mode)
+        n = keys.shape[0]  # this device's episodes
+        k = min(slots, n)
+
+        def decide(go, state, move, a, skip, ep, sid, t):
+            """The robots `go` choose and begin their episode's next action."""
+            p = rb.take(params, ep)
+            a2 = _choose(
+                values, group[ep], sid, k_act[ep], t, epsilon[ep], sample_mode,
+                start[ep], action_decay,
+            )  # fmt: skip
+            skip2, _ = instant(state, a2)
+            started, move2 = begin(state, a2, p)
+            state = rb.where(go & ~skip2, started, state)
+            move = rb.where(go, move2, move)
+            return state, move, jnp.where(go, a2, a), jnp.where(go, skip2, skip)
+
+        ep = jnp.arange(k)
+        state = reset(k_reset[:k], rb.take(params, ep))
+        sid = map_states(table, grid, state.obs, state.outcome)
+        t = jnp.zeros(k, jnp.int32)
+        busy = jnp.ones(k, bool)
+        _, move = begin(state, jnp.zeros(k, jnp.int32), rb.take(params, ep))  # shape
+        a, skip = jnp.zeros(k, jnp.int32), jnp.zeros(k, bool)
+        state, move, a, skip = decide(busy, state, move, a, skip, ep, sid, t)
+        carry = (state, move, a, skip, sid, t, ep, busy, jnp.int32(k),
+                 Episodes.empty(max_steps, n))  # fmt: skip
+
+        def body(c):
+            state, move, a, skip, sid, t, ep, busy, next_ep, rec = c
+            p = rb.take(params, ep)
+            # One control period for every robot in the middle of an action.
+            physics = busy & ~skip & move.going
+            moved, move2 = advance(state, move, p)
+            state = rb.where(physics, moved, state)
+            move = rb.where(physics, move2, move)
+            # Actions that ended: their outcome, the step's record.
+            over = busy & (skip | ~move.going)
+            _, skipped = instant(state, a)
+            ended = rb.where(
+                skip, state.replace(outcome=skipped), finish(state, move, a, p)
+            )
+            state = rb.where(over, ended, state)
+            sid2 = map_states(table, grid, state.obs, state.outcome)
+            code, r = _ending(a, sid2, table, rewards)
+            done = code != CAP
+            row = Episodes(sid, a, r, sid2, done, over, code, t < start[ep])
+            t_row = jnp.where(over, t, max_steps)  # out of range: not written
+            rec = Episodes(
+                *(buf.at[t_row, ep].set(x, mode="drop") for buf, x in zip(rec, row))
+            )
+            t = t + over
+            sid = jnp.where(over, sid2, sid)
+            finished = over & (done | (t >= max_steps))
+            # Finished robots take the episodes not yet started, in order.
+            new_ep = next_ep + jnp.cumsum(finished) - 1
+            take = finished & (new_ep < n)
+            ep = jnp.where(take, new_ep, ep)
+            next_ep = next_ep + jnp.sum(take).astype(jnp.int32)
+            busy = (busy & ~finished) | take
+
+            def fresh(args):
+                state, sid = args
+                new = reset(k_reset[ep], rb.take(params, ep))
+                new_sid = map_states(table, grid, new.obs, new.outcome)
+                return rb.where(take, new, state), jnp.where(take, new_sid, sid)
+
+            state, sid = jax.lax.cond(jnp.any(take), fresh, lambda x: x, (state, sid))
+            t = jnp.where(take, 0, t)
+            # Every robot whose action ended (and episode goes on) acts again.
+            go = (over & ~finished) | take
+            state, move, a, skip = decide(go, state, move, a, skip, ep, sid, t)
+            return state, move, a, skip, sid, t, ep, busy, next_ep, rec
+
+        carry = jax.lax.while_loop(lambda c: jnp.any(c[7]), body, carry)
+        return carry[-1]
+
+    robots, shared = P(shard.AXIS), P()
+    in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots,)
+    return shard.program(rb.full_precision(run), mesh, in_specs, P(None, shard.AXIS))
+
+
 def per_robot(params: EnvParams, batch: int) -> EnvParams:
     """EnvParams with every leaf repeated along a leading batch axis."""
     return jax.tree_util.tree_map(
@@ -334,16 +451,21 @@ def play(
     sample_mode: int = 0,
     start_mode: int = 0,
     action_decay: float = 1.0,
+    slots: int | None = None,
+    lockstep: bool = False,
 ):
-    """The `Episodes` record ([T, B] per field) of B robots: keys [B], values
+    """The `Episodes` record ([T, B] per field) of B episodes: keys [B], values
     [G, S, 730], group [B], params per robot (`per_robot`), ε one number or one
     per robot.
 
-    The robots run in chunks of `chunk_size(B)` rounded up to a multiple of the
+    The episodes run in chunks of `chunk_size(B)` rounded up to a multiple of the
     device count (every chunk padded to that size, so one compiled program serves
-    them all), each chunk sharded over the devices (mjx_standup.shard); each
-    robot's episode depends only on its own key and params, so neither chunking
-    nor sharding changes a result.
+    them all), each chunk sharded over the devices (mjx_standup.shard). On MJX a
+    chunk streams through `slots` simulated robots (None: one per episode), one
+    control period at a time (`_stream_fn`); `lockstep=True` plays it with one
+    robot per episode, every action of the batch waiting for the slowest robot
+    (`_episode_fn`). Each episode depends only on its own key and params, so
+    neither chunking, sharding, slots nor lockstep changes a result.
     """
     batch = int(jnp.shape(group)[0])
     eps = jnp.broadcast_to(jnp.asarray(epsilon, jnp.float32), (batch,))
@@ -353,7 +475,13 @@ def play(
             eps, sample_mode, start_mode, action_decay,
         )  # fmt: skip
     size = shard.padded(chunk_size(batch))
-    fn = _episode_fn(env, max_steps, rewards, shard.mesh())
+    if lockstep:
+        fn = _episode_fn(env, max_steps, rewards, shard.mesh())
+    else:
+        per_device = max(
+            1, min(size if slots is None else slots, size) // shard.count()
+        )
+        fn = _stream_fn(env, max_steps, rewards, per_device, shard.mesh())
     group = jnp.asarray(group, jnp.int32)
     scalars = (jnp.int32(sample_mode), jnp.int32(start_mode), jnp.float32(action_decay))
     shared = shard.put_replicated((values, table, grid))
@@ -474,6 +602,8 @@ def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=N
         epsilon=epsilon,
         start_mode=start_mode,
         action_decay=cfg.epsilon_action_decay,
+        slots=cfg.slots or None,
+        lockstep=cfg.lockstep,
     )
 
 

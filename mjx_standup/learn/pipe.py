@@ -7,9 +7,12 @@ Our repetitions differ by seeded perturbations of the start (uniform initial joi
 noise of ±`joint_noise_deg` and a sliding-friction factor in 1 ± `friction_jitter`,
 one draw per repetition), since MJX itself is deterministic.
 
-The rollouts share their prefixes: the R robots play the prefix once in one batch,
-and every prefix state is then branched into all actions in one jitted batch of
-R × (number of actions) single steps (`chunk` rows at a time). Fallen and collided
+The rollouts share their prefixes: the R robots play the prefixes once, in a batch
+of their own, keeping the state after each; every prefix state is then branched
+into all actions. On MJX the P × R × A single actions stream through `chunk`
+simulated robots, one control period at a time, a robot taking the next branch
+as soon as its action has settled (no robot waits for the slowest of a batch);
+on MuJoCo C every action runs in the library's threads. Fallen and collided
 samples are dropped; per-dimension bounds are the sample min/max widened by `margin`
 (0.1, in the units of each dimension, as the reference) on each side; samples are
 rounded to the grid (mapper.py) and deduplicated.
@@ -28,10 +31,12 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec as P
 
 from mjx_standup import files, shard
 from mjx_standup.learn.mapper import Grid, StateTable, default_cells
 from mjx_standup.sim import constants as C
+from mjx_standup.sim import robots as rb
 from mjx_standup.sim import task
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.scripted import SCRIPTED
@@ -114,49 +119,138 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
     if getattr(env, "backend", "mjx") == "mujoco":
         init_obs, obs_out, keep_out = _samples_c(cfg, env, progress)
         return _build(cfg, env, init_obs, obs_out, keep_out, t0)
-    actions = jnp.asarray(cfg.action_ids(), jnp.int32)
+    init_obs, obs_out, keep_out = _samples_stream(cfg, env, progress)
+    return _build(cfg, env, init_obs, obs_out, keep_out, t0)
+
+
+def _lead(cfg: PipeConfig, env, size: int):
+    """(reset, step, lead states, params, initial observation): the R repetition
+    robots in a batch of `size` (rows ≥ R repeat robot 0), reset."""
     keys, params = _perturbations(cfg)
     reset, step = _batched(env)
-    r, n_a = cfg.repetitions, int(actions.shape[0])
-    rows = r * n_a
-    chunk = shard.padded(max(min(cfg.chunk, rows), r))
-    n_chunks = -(-rows // chunk)
-    # The prefix robots run in a batch of the branch shape (rows ≥ r repeat robot
-    # 0), so that one compiled step serves both: MJX compiles slowly on a CPU.
-    lead = np.where(np.arange(chunk) < r, np.arange(chunk), 0)
+    lead = np.where(np.arange(size) < cfg.repetitions, np.arange(size), 0)
     lead_keys = keys[jnp.asarray(lead)]
     params = jax.tree_util.tree_map(lambda x: x[jnp.asarray(lead)], params)
     lead_keys, params = shard.put_batch((lead_keys, params))
     state = reset(lead_keys, params)
     init_obs = shard.to_host(reset(lead_keys, _unperturbed(params)).obs)[0]
-    # Branch rows: repetition i, action j -> row i * n_a + j (padded to chunks).
-    rep_of = np.repeat(np.arange(r), n_a)
-    act_of = np.tile(np.asarray(actions), r)
-    pad = n_chunks * chunk - rows
-    rep_of = np.concatenate([rep_of, np.zeros(pad, int)])
-    act_of = np.concatenate([act_of, np.full(pad, C.NULL_ACTION)])
-    obs_out, keep_out = [], []
-    for t in range(cfg.prefixes):
-        if t > 0:
-            lead_a = shard.put_batch(jnp.full(chunk, SCRIPTED[t - 1], jnp.int32))
-            state = step(state, lead_a, params)
-        for c in range(n_chunks):
-            sel = slice(c * chunk, (c + 1) * chunk)
-            ridx = jnp.asarray(rep_of[sel])
-            branch = jax.tree_util.tree_map(lambda x, i=ridx: x[i], state)
-            p = jax.tree_util.tree_map(lambda x, i=ridx: x[i], params)
-            a = shard.put_batch(jnp.asarray(act_of[sel], jnp.int32))
-            out = step(branch, a, p)
-            valid = np.arange(c * chunk, (c + 1) * chunk) < rows
-            # A robot already terminal after its prefix gives no new sample.
-            live = shard.to_host(branch.outcome) == task.RUNNING
-            oc = shard.to_host(out.outcome)
-            keep = valid & _keep(live, oc)
-            obs_out.append(shard.to_host(out.obs)[keep])
-            keep_out.append(int(valid.sum()))
-            if progress is not None:
-                progress(t, c, n_chunks)
-    return _build(cfg, env, init_obs, obs_out, keep_out, t0)
+    return step, state, params, init_obs
+
+
+def _samples_stream(cfg: PipeConfig, env, progress):
+    """The branch samples on MJX without lockstep: the R repetition robots play the
+    scripted prefixes in a batch of their own (padded to the device count),
+    keeping the state after every prefix; then the P × R × A single actions stream
+    through `chunk` robots (`_branch_fn`), a robot taking the next branch as soon
+    as its action has ended, in parts of 4 × `chunk` branches (one progress line
+    each)."""
+    r, actions = cfg.repetitions, np.asarray(cfg.action_ids())
+    rows = cfg.prefixes * r * actions.size
+    slots = shard.padded(min(cfg.chunk, rows))
+    size = shard.padded(r)
+    step, state, params, init_obs = _lead(cfg, env, size)
+    starts = [state]
+    for t in range(1, cfg.prefixes):
+        a = shard.put_batch(jnp.full(size, SCRIPTED[t - 1], jnp.int32))
+        starts.append(step(starts[-1], a, params))
+    starts = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *starts)  # [P, size]
+    # Branch b: prefix t, repetition i, action j (t-major), padded with branches
+    # that take the reset action (no physics, never kept).
+    part = min(4 * slots, shard.padded(rows))
+    n_parts = -(-rows // part)
+    pad = n_parts * part - rows
+    t_of = np.repeat(np.arange(cfg.prefixes), r * actions.size)
+    rep_of = np.tile(np.repeat(np.arange(r), actions.size), cfg.prefixes)
+    act_of = np.tile(actions, cfg.prefixes * r)
+    t_of, rep_of = (np.concatenate([x, np.zeros(pad, int)]) for x in (t_of, rep_of))
+    act_of = np.concatenate([act_of, np.full(pad, C.RESET_ACTION)])
+    fn = _branch_fn(env, slots // shard.count(), shard.mesh())
+    starts, params = shard.put_replicated((starts, params))
+    outs = []
+    for c in range(n_parts):
+        sel = slice(c * part, (c + 1) * part)
+        jobs = (jnp.asarray(x[sel], jnp.int32) for x in (t_of, rep_of, act_of))
+        outs.append(
+            [
+                shard.to_host(x)
+                for x in fn(starts, params, *shard.put_batch(tuple(jobs)))
+            ]
+        )
+        if progress is not None:
+            progress(int(t_of[min(sel.stop, rows) - 1]), c, n_parts)
+    obs, outcome, live = (np.concatenate(x)[:rows] for x in zip(*outs))
+    keep = _keep(live, outcome)
+    t_of = t_of[:rows]
+    obs_out = [obs[(t_of == t) & keep] for t in range(cfg.prefixes)]
+    keep_out = [int(np.sum(t_of == t)) for t in range(cfg.prefixes)]
+    return init_obs, obs_out, keep_out
+
+
+@functools.lru_cache(maxsize=4)
+def _branch_fn(env: StandupEnv, slots: int, mesh=None):
+    """Jitted (starts [P, R] states, params [R], t, rep, action [N] per branch) ->
+    (observation [N, 25], outcome [N], alive after the prefix [N]): branch b takes
+    action[b] from starts[t[b], rep[b]] with params[rep[b]]. `slots` robots play
+    the branches one control period per loop iteration, each taking the next
+    branch when its action has ended (sharded: every device its N / n branches
+    and its own robots)."""
+    begin = jax.vmap(env.begin)
+    advance = jax.vmap(env.advance)
+    finish = jax.vmap(env.finish)
+    instant = jax.vmap(env.instant)
+
+    def run(starts, params, t_of, rep_of, act_of):
+        n = act_of.shape[0]
+        k = min(slots, n)
+
+        def load(job):
+            state = jax.tree_util.tree_map(lambda x: x[t_of[job], rep_of[job]], starts)
+            a = act_of[job]
+            started, move = begin(state, a, rb.take(params, rep_of[job]))
+            skip, outcome = instant(state, a)
+            return (
+                rb.where(skip, state.replace(outcome=outcome), started),
+                move,
+                skip,
+            )
+
+        job = jnp.arange(k)
+        state, move, skip = load(job)
+        obs = jnp.zeros((n, state.obs.shape[-1]), state.obs.dtype)
+        outcome = jnp.zeros(n, jnp.int32)
+        busy = jnp.ones(k, bool)
+
+        def body(c):
+            state, move, skip, job, busy, next_job, obs, outcome = c
+            p = rb.take(params, rep_of[job])
+            physics = busy & ~skip & move.going
+            moved, move2 = advance(state, move, p)
+            state = rb.where(physics, moved, state)
+            move = rb.where(physics, move2, move)
+            over = busy & (skip | ~move.going)
+            done = rb.where(skip, state, finish(state, move, act_of[job], p))
+            row = jnp.where(over, job, n)  # out of range: not written
+            obs = obs.at[row].set(done.obs, mode="drop")
+            outcome = outcome.at[row].set(done.outcome, mode="drop")
+            new_job = next_job + jnp.cumsum(over) - 1
+            take = over & (new_job < n)
+            job = jnp.where(take, new_job, job)
+            next_job = next_job + jnp.sum(take).astype(jnp.int32)
+            busy = (busy & ~over) | take
+            fresh = load(job)
+            state = rb.where(take, fresh[0], state)
+            move = rb.where(take, fresh[1], move)
+            skip = jnp.where(take, fresh[2], skip)
+            return state, move, skip, job, busy, next_job, obs, outcome
+
+        c = (state, move, skip, job, busy, jnp.int32(k), obs, outcome)
+        c = jax.lax.while_loop(lambda c: jnp.any(c[4]), body, c)
+        live = starts.outcome[t_of, rep_of] == task.RUNNING
+        return c[6], c[7], live
+
+    robots, shared = P(shard.AXIS), P()
+    specs = (shared, shared, robots, robots, robots)
+    return shard.program(rb.full_precision(run), mesh, specs, (robots, robots, robots))
 
 
 def _keep(live, oc):

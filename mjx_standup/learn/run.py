@@ -166,13 +166,20 @@ def learn(
     if resume:
         if not os.path.exists(ckpt):
             raise RunError(f"nothing to resume: {ckpt} not found")
+        given = cfg
         try:
             with open(cfg_path) as f:
                 cfg = config_from_dict(json.load(f)["learn"])
             cfg.validate()
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise RunError(f"{cfg_path}: not a learning run's config ({e})") from None
+        # How a batch is played changes no result: this call's choice holds.
+        cfg = dataclasses.replace(
+            cfg, **{k: getattr(given, k) for k in loop.EXECUTION_FIELDS}
+        )
         for name, value in (expect or {}).items():
+            if name in loop.EXECUTION_FIELDS:
+                continue
             if getattr(cfg, name) != value:
                 raise RunError(
                     f"{run} was started with {name} = {getattr(cfg, name)!r}; "

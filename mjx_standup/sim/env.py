@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import io
 from functools import partial
 
@@ -34,6 +33,7 @@ from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
 from mjx_standup.sim.base import load_model, robot_spec
 from mjx_standup.sim.faults import FaultParams
+from mjx_standup.sim.robots import full_precision
 
 
 @jax.tree_util.register_dataclass
@@ -54,15 +54,6 @@ class EnvParams:
         )
 
 
-def _full_precision(fn):
-    @functools.wraps(fn)
-    def wrapped(*args, **kwargs):
-        with jax.default_matmul_precision("highest"):
-            return fn(*args, **kwargs)
-
-    return wrapped
-
-
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class EnvState:
@@ -79,6 +70,17 @@ class EnvState:
 
     def replace(self, **kw) -> EnvState:
         return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """An action in progress (`StandupEnv.begin` / `advance`)."""
+
+    target: jax.Array  # [18] this action's servo targets
+    prev: jax.Array  # [25] the raw observation after the last period
+    periods: jax.Array  # [] int32, control periods played
+    going: jax.Array  # [] bool, another period follows
 
 
 def initial_noise(key, joint_noise):
@@ -169,10 +171,7 @@ class StandupEnv:
         return goal, target
 
     # ------------------------------------------------------------------ api
-    # Every matmul at full float32 precision: on GPUs, JAX's default (TF32 on
-    # Ampere and Hopper) made the MJX stand-up diverge from MuJoCo C at the flip
-    # (steps 9-10) and fall back, while it reached the goal on the CPU.
-    @_full_precision
+    @full_precision  # see sim/robots.py
     def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
         noise, k_state = initial_noise(key, params.joint_noise)
         qpos = jnp.asarray(self.mj_model.qpos0, self._data0.qpos.dtype)
@@ -196,81 +195,87 @@ class StandupEnv:
         friction = self.mx.geom_friction.at[:, 0].multiply(params.friction_scale)
         return self.mx.replace(geom_friction=friction)
 
-    def _act(self, state: EnvState, action, params: EnvParams) -> EnvState:
+    def begin(self, state: EnvState, action, params: EnvParams):
+        """(state with the action's goals and key, its `Move`): an action starts."""
+        key, k_act = jax.random.split(state.key)
+        goal, target = self.command(
+            state.goal, state.data.qpos[self._qpos_adr], action, params.fault, k_act
+        )
+        move = Move(target, self._raw(state.data), jnp.int32(0), jnp.bool_(True))
+        return state.replace(key=key, goal=goal), move
+
+    def advance(self, state: EnvState, move: Move, params: EnvParams):
+        """(state, move) after one control period of the action in progress: every
+        physics step the setpoints follow their profile toward the target (a dead
+        servo holds 0); the move goes on while the setpoints travel or the robot
+        moves (`settle`, at most MAX_PERIODS) or for the fixed number of periods."""
         model = self._model(params)
         cfg = self.motion
-        key, k_act = jax.random.split(state.key)
-        d = state.data
-        goal, target = self.command(
-            state.goal, d.qpos[self._qpos_adr], action, params.fault, k_act
-        )
         dt = self.mj_model.opt.timestep
-        enabled = params.fault.enabled.astype(target.dtype)
+        enabled = params.fault.enabled.astype(move.target.dtype)
 
         def physics_step(_, c):
             d, p, v = c
-            p, v = motion.setpoint_step(jnp, p, v, target, cfg.speed, cfg.accel, dt)
-            # A dead servo holds its zero position.
+            p, v = motion.setpoint_step(
+                jnp, p, v, move.target, cfg.speed, cfg.accel, dt
+            )
             d = d.replace(ctrl=d.ctrl.at[self._actuator].set(p * enabled))
             return mjx.step(model, d), p, v
 
-        def period(c):
-            return jax.lax.fori_loop(0, self.substeps, physics_step, c)
-
-        c0 = (d, state.setpoint, state.speed)
+        c = (state.data, state.setpoint, state.speed)
+        d, p, v = jax.lax.fori_loop(0, self.substeps, physics_step, c)
+        k = move.periods + 1
+        now = self._raw(d)
         if cfg.settle:
-
-            def cond(c):
-                _, _, k, moving = c
-                return moving & (k < C.MAX_PERIODS)
-
-            def body(c):
-                dpv, prev, k, _ = c
-                dpv = period(dpv)
-                now = self._raw(dpv[0])
-                arrived = jnp.all(dpv[1] == target) & jnp.all(dpv[2] == 0)
-                moving = jnp.max(jnp.abs(now - prev)) >= C.STATIONARY_TOL
-                return dpv, now, k + 1, moving | ~arrived
-
-            (d, p, v), _, k, _ = jax.lax.while_loop(
-                cond, body, (c0, self._raw(d), jnp.int32(0), jnp.bool_(True))
-            )
+            arrived = jnp.all(p == move.target) & jnp.all(v == 0)
+            moving = jnp.max(jnp.abs(now - move.prev)) >= C.STATIONARY_TOL
+            going = (moving | ~arrived) & (k < C.MAX_PERIODS)
         else:
-            d, p, v = jax.lax.fori_loop(
-                0, cfg.periods * self.substeps, physics_step, c0
-            )
-            k = jnp.int32(cfg.periods)
+            going = k < cfg.periods
+        state = state.replace(data=d, setpoint=p, speed=v)
+        return state, Move(move.target, now, k, going)
+
+    def finish(self, state: EnvState, move: Move, action, params) -> EnvState:
+        """The state after its action ended: outcome, observation, counters."""
+        d = state.data
         peak = jnp.maximum(state.peak, d.qpos[2])
         is_goal, fallen, collided, unstable = self._flags(d, peak)
         collided = collided | params.fault.action_collides[action]
         outcome = task.outcome(jnp, is_goal, fallen, collided, unstable)
         return state.replace(
-            data=d,
             obs=self._obs(d, params.fault),
             outcome=outcome.astype(jnp.int32),
             steps=state.steps + 1,
-            periods=k,
+            periods=move.periods,
             peak=peak,
-            key=key,
-            goal=goal,
-            setpoint=p,
-            speed=v,
         )
 
-    @_full_precision
+    def _act(self, state: EnvState, action, params: EnvParams) -> EnvState:
+        state, move = self.begin(state, action, params)
+
+        def body(c):
+            return self.advance(*c, params)
+
+        state, move = jax.lax.while_loop(lambda c: c[1].going, body, (state, move))
+        return self.finish(state, move, action, params)
+
+    def instant(self, state: EnvState, action):
+        """(no physics, outcome): an action on a finished episode changes nothing,
+        the reset action ends a running one with outcome RESET."""
+        running = state.outcome == task.RUNNING
+        is_reset = action == C.RESET_ACTION
+        outcome = jnp.where(running & is_reset, task.RESET, state.outcome)
+        return ~running | is_reset, outcome.astype(jnp.int32)
+
+    @full_precision
     def step(self, state: EnvState, action, params: EnvParams) -> EnvState:
         """One action (id 0..729) for one robot; a finished episode is unchanged."""
         action = jnp.asarray(action, jnp.int32)
-        running = state.outcome == task.RUNNING
-        is_reset = action == C.RESET_ACTION
+        skip, outcome = self.instant(state, action)
         new = jax.lax.cond(
-            running & ~is_reset,
-            lambda s: self._act(s, action, params),
-            lambda s: s,
-            state,
+            skip, lambda s: s, lambda s: self._act(s, action, params), state
         )
-        reset_out = jnp.where(running & is_reset, task.RESET, new.outcome)
-        return new.replace(outcome=reset_out.astype(jnp.int32))
+        return new.replace(outcome=jnp.where(skip, outcome, new.outcome))
 
 
 @partial(jax.jit, static_argnums=0)
