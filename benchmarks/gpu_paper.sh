@@ -111,6 +111,14 @@ stream)
   stage pipe_mjx 150 $MJX --backend mjx statespace --preset paper \
     --out runs/gpu/pipe_mjx --json
   ;;
+stream1)
+  # The short form of `stream` for a call of about 4 minutes: the pipe on the
+  # host's cores, one streamed learning batch.
+  stage pipe_c 90 $MJX --backend mujoco statespace --preset paper \
+    --out runs/gpu/learn --json
+  stage learn_stream 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
+    --checkpoint-every 1 --out runs/gpu/learn --json
+  ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
@@ -135,7 +143,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers or stream)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, stream or stream1)"
   exit 2
   ;;
 esac
