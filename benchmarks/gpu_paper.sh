@@ -31,6 +31,10 @@ export PYTHONUNBUFFERED=1
 # Other processes on the GPU (e.g. MuJoCo C workers that import JAX) must not
 # find it preallocated.
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+# JAX's persistent compilation cache in the run directory: a second call on the
+# same warm machine (learn, then sweep) reuses the programs the first compiled.
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/runs/gpu/jax_cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-1}
 if [ -d .whl_sim ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir \
     --upgrade --target /tmp/site .whl_sim/*.whl || exit 1
@@ -57,7 +61,7 @@ stage() {
 
 pack() {
   log "pack"
-  tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' \
+  tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' --exclude=jax_cache \
     --exclude='checkpoint.npz' --exclude='states.npz' -C runs gpu 2>/dev/null
 }
 trap pack EXIT

@@ -169,3 +169,74 @@ def test_storm_mdp_fixture_reads_as_choices(storm_files):
     assert mdp.n_states == 6
     sums = np.bincount(mdp.entry_choice, weights=mdp.entry_prob)
     np.testing.assert_allclose(sums, 1.0)
+
+
+def _both_readers(path):
+    """(NumPy byte reader's result or None, the line reader's) for a DRN file."""
+    from mjx_standup.verify import explicit as X
+
+    data = open(path, "rb").read()
+    lines = data.decode().splitlines()
+    n, at = X._drn_header(path, lines)
+    end = data.index(b"@model")
+    body = data[data.index(b"\n", end) + 1 :]
+    return X._drn_body_bytes(body, at, n), X._drn_body(path, lines, at, n)
+
+
+def test_drn_byte_reader_equals_the_line_reader(tmp_path):
+    """A written model with labels and a reward, with LF and CRLF line ends, blank
+    lines and no final newline: the vectorised reader gives what the line-by-line
+    one gives (entries, file line numbers, labels, rewards)."""
+    path = tmp_path / "m.drn"
+    rng = np.random.default_rng(3)
+    n = 40
+    src = np.repeat(np.arange(n), 3)
+    dst = rng.integers(0, n, src.size)
+    prob = np.tile([0.5, 0.25, 0.25], n)
+    d = Dtmc.from_coo(n, src, dst, prob, labels={"goal": np.array([3, 7])}, init=0)
+    write_drn(path, d)
+    text = path.read_text().replace("state 5\n", "state 5 [2.5] goal\n")
+    assert "state 5 [2.5] goal" in text
+    (tmp_path / "lf.drn").write_text(text)
+    (tmp_path / "crlf.drn").write_bytes(text.replace("\n", "\r\n").encode())
+    # No trailing newline, two labels on a state, blank lines between states.
+    last = text.rstrip("\n").replace("state 9\n", "state 9 goal init2\n\n")
+    (tmp_path / "odd.drn").write_text(last)
+    for name in ("lf.drn", "crlf.drn", "odd.drn"):
+        fast, slow = _both_readers(tmp_path / name)
+        assert fast is not None, name
+        for a, b in zip(fast[:4], slow[:4]):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        assert fast[4] == slow[4] and fast[5] == slow[5], name
+    assert slow[4]["goal"] == {3, 5, 7, 9} and slow[5] == {5: 2.5}
+
+
+@pytest.mark.parametrize(
+    "line, replace",
+    [
+        ("1 : 0.5", "1 2 : 0.5"),  # three values on a line
+        ("1 : 0.5", "1 : 0.5 : 0.1"),  # two colons
+        ("state 2", "  // state 2"),  # a comment
+        ("state 2", "state x"),  # not an id
+        ("state 2", "state 999"),  # beyond @nr_states
+        ("1 : 0.5", "1 : 1.5"),  # not a probability
+        ("state 2", "state 2 a:b"),  # a colon in a label
+    ],
+)
+def test_drn_byte_reader_declines_what_it_cannot_read(tmp_path, line, replace):
+    """Unusual bodies are left to the line reader, which names the line."""
+    from mjx_standup.verify import explicit as X
+
+    path = tmp_path / "m.drn"
+    d = Dtmc.from_coo(
+        3, [0, 0, 1, 2], [1, 2, 2, 2], [0.5, 0.5, 1.0, 1.0], labels={}, init=0
+    )
+    write_drn(path, d)
+    text = path.read_text()
+    assert line in text
+    path.write_text(text.replace(line, replace, 1))
+    data = path.read_bytes()
+    lines = data.decode().splitlines()
+    n, at = X._drn_header(path, lines)
+    body = data[data.index(b"\n", data.index(b"@model")) + 1 :]
+    assert X._drn_body_bytes(body, at, n) is None

@@ -47,6 +47,22 @@ class ExplicitMdp:
     labels: dict[str, np.ndarray]  # name -> sorted int64 state ids
 
 
+def _read_bytes(path: str | os.PathLike) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ModelFileError(path, None, "no such file") from None
+    except OSError as e:
+        raise ModelFileError(path, None, e.strerror or str(e)) from None
+
+
+def _decode_lines(path, data: bytes) -> list[str]:
+    try:
+        return data.decode().splitlines()
+    except UnicodeDecodeError:
+        raise ModelFileError(path, None, "not a text file") from None
+
+
 def _read_lines(path: str | os.PathLike) -> list[str]:
     try:
         return Path(path).read_text().splitlines()
@@ -70,6 +86,17 @@ def _number(path, lineno, text, kind):
         raise ModelFileError(path, lineno, f"bad {what} {text!r}") from None
     if not math.isfinite(value) or value < 0 or value > 1:
         raise ModelFileError(path, lineno, f"probability {text} is not in [0, 1]")
+    return value
+
+
+def _reward(path, lineno, text) -> float:
+    """A state reward: any finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ModelFileError(path, lineno, f"bad reward {text!r}") from None
+    if not math.isfinite(value):
+        raise ModelFileError(path, lineno, f"reward {text} is not finite")
     return value
 
 
@@ -350,29 +377,27 @@ def write_drn(path: str | os.PathLike, dtmc: Dtmc) -> None:
 
 def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
     """Read a DTMC in DRN format (double values; parametric models are refused)."""
-    lines = _read_lines(path)
-    n_states = None
-    model_at = None
-    for i, raw in enumerate(lines):
-        text = raw.strip()
-        if text.startswith("@type:"):
-            kind = text.split(":", 1)[1].strip()
-            if kind != "DTMC":
-                raise ModelFileError(path, i + 1, f"model type {kind!r} is not a DTMC")
-        elif text == "@parameters":
-            nxt = lines[i + 1].strip() if i + 1 < len(lines) else ""
-            if nxt and not nxt.startswith("@"):
-                raise ModelFileError(path, i + 2, "parametric models are not supported")
-        elif text == "@nr_states":
-            n_states = _number(path, i + 2, lines[i + 1].strip(), int)
-        elif text == "@model":
-            model_at = i + 1
-            break
-    if n_states is None or model_at is None:
-        raise ModelFileError(path, None, "missing '@nr_states' or '@model'")
-    src, dst, prob, where, labels, rewards = _drn_body_fast(
-        lines, model_at, n_states
-    ) or _drn_body(path, lines, model_at, n_states)
+    data = _read_bytes(path)
+    # The header as text; a body of plain ASCII lines is read by NumPy from the
+    # bytes, anything else line by line (every problem named with its line).
+    at = data.find(b"@model")
+    end = data.find(b"\n", at) if at >= 0 else -1
+    parsed = None
+    if end >= 0:
+        try:
+            head = data[: end + 1].decode()
+        except UnicodeDecodeError:
+            head = None
+        if head is not None:
+            lines = head.splitlines()
+            n_states, model_at = _drn_header(path, lines)
+            if model_at == len(lines):
+                parsed = _drn_body_bytes(data[end + 1 :], model_at, n_states)
+    if parsed is None:
+        lines = _decode_lines(path, data)
+        n_states, model_at = _drn_header(path, lines)
+        parsed = _drn_body(path, lines, model_at, n_states)
+    src, dst, prob, where, labels, rewards = parsed
     src_a, dst_a = np.asarray(src, np.int64), np.asarray(dst, np.int64)
     prob_a = np.asarray(prob, np.float64)
     where = np.asarray(where)
@@ -389,6 +414,30 @@ def read_drn(path: str | os.PathLike, *, normalize: bool = False) -> Dtmc:
         r[list(rewards)] = list(rewards.values())
         out = dataclasses.replace(out, rewards=r)
     return out
+
+
+def _drn_header(path, lines) -> tuple[int, int]:
+    """(@nr_states, index of the first body line) of a DRN file's lines."""
+    n_states = None
+    model_at = None
+    for i, raw in enumerate(lines):
+        text = raw.strip()
+        if text.startswith("@type:"):
+            kind = text.split(":", 1)[1].strip()
+            if kind != "DTMC":
+                raise ModelFileError(path, i + 1, f"model type {kind!r} is not a DTMC")
+        elif text == "@parameters":
+            nxt = lines[i + 1].strip() if i + 1 < len(lines) else ""
+            if nxt and not nxt.startswith("@"):
+                raise ModelFileError(path, i + 2, "parametric models are not supported")
+        elif text == "@nr_states" and i + 1 < len(lines):
+            n_states = _number(path, i + 2, lines[i + 1].strip(), int)
+        elif text == "@model":
+            model_at = i + 1
+            break
+    if n_states is None or model_at is None:
+        raise ModelFileError(path, None, "missing '@nr_states' or '@model'")
+    return n_states, model_at
 
 
 def _drn_body(path, lines, model_at, n_states):
@@ -413,7 +462,7 @@ def _drn_body(path, lines, model_at, n_states):
                 if close < 0:
                     raise ModelFileError(path, i + 1, "unclosed state reward '['")
                 first = rest[1:close].split(",")[0].strip()
-                rewards[state] = _number(path, i + 1, first, float)
+                rewards[state] = _reward(path, i + 1, first)
                 rest = rest[close + 1 :]
             for name in rest.split():
                 labels.setdefault(name, set()).add(state)
@@ -432,33 +481,89 @@ def _drn_body(path, lines, model_at, n_states):
     return src, dst, prob, where, labels, rewards
 
 
-_DRN_STATE = re.compile(r"^[ \t]*state[ \t]+(\S+)[ \t]*([^\n]*)$", re.M)
-_TWO_COLONS = re.compile(r":[^\n]*:")
-_DRN_NOT_TRANSITION = re.compile(r"^[ \t]*(?:state|action)\b[^\n]*$", re.M)
+_BLANK = np.zeros(256, bool)
+_BLANK[[9, 10, 13, 32]] = True
+_DIGIT = np.zeros(256, bool)
+_DIGIT[48:58] = True
 
 
-def _drn_body_fast(lines, model_at, n_states):
-    """The DRN model body, vectorised: (src, dst, prob, line numbers, labels,
-    rewards), or None for anything unusual (then read line by line). State lines
-    are matched in one pass, the transitions parsed by NumPy in C."""
-    body = "\n".join(lines[model_at:])
-    if "//" in body:
+def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
+    """The DRN model body read by NumPy from its bytes: (src, dst, prob, line
+    numbers, labels, rewards), or None for anything unusual (comments, non-ASCII
+    bytes, a line that is not `state N ...`, `action ...` or `N : p`; then the
+    file is read line by line for the precise message)."""
+    b = np.frombuffer(body, np.uint8)
+    if b.size == 0 or (b >= 128).any() or b"//" in body:
         return None
-    states = _DRN_STATE.findall(body)
-    if not states:
+    nl = np.flatnonzero(b == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [b.size]])
+    lengths = np.diff(np.concatenate([starts, [b.size]]))
+
+    def per_line(positions):  # how many of these byte positions each line holds
+        return np.bincount(np.searchsorted(nl, positions), minlength=starts.size)
+
+    # Tokens: maximal runs of bytes that are neither blank nor ':' ("N : p").
+    sep = _BLANK[b] | (b == 58)
+    tok = np.flatnonzero(~sep & np.concatenate([[True], sep[:-1]]))
+    n_tok = per_line(tok)
+    colons = per_line(np.flatnonzero(b == 58))
+    has = n_tok > 0
+    first = np.full(starts.size, b.size - 1)
+    first[has] = tok[np.searchsorted(tok, starts[has])]
+    last = b.size - 1
+
+    def word(w: bytes) -> np.ndarray:
+        ok = has.copy()
+        for k, ch in enumerate(w):
+            ok &= b[np.minimum(first + k, last)] == ch
+        return (
+            ok & (first + len(w) <= last) & _BLANK[b[np.minimum(first + len(w), last)]]
+        )
+
+    is_state = word(b"state")
+    is_action = word(b"action")
+    is_trans = has & _DIGIT[b[first]] & (colons == 1) & (n_tok == 2)
+    if not np.all(is_state | is_action | is_trans | ~has) or not is_state.any():
         return None
-    chunks = ("\n" + body).split("\nstate ")
-    if len(chunks) != len(states) + 1 or chunks[0].strip():
-        return None  # something before the first state, or an indented state line
-    counts = [c.count(":") for c in chunks[1:]]
-    ids = np.asarray([int(sid) if sid.isdigit() else -1 for sid, _ in states])
-    if ids.min() < 0 or ids.max() >= n_states:
+    if np.any(colons[~is_trans] > 0):
+        return None  # a ':' in a state's labels or rewards
+    state_at = np.flatnonzero(is_state)
+    if has[: state_at[0]].any():
+        return None  # something before the first state
+    # Transitions: every value of their lines, read by NumPy in C.
+    values = _floats(np.where(b == 58, 32, b)[np.repeat(is_trans, lengths)])
+    n_trans = int(is_trans.sum())
+    if values is None or values.size != 2 * n_trans:
         return None
+    dst_f, prob = values[0::2], values[1::2]
+    if not np.all((dst_f >= 0) & (dst_f == np.floor(dst_f))):
+        return None
+    if not np.all(np.isfinite(prob) & (prob >= 0) & (prob <= 1)):
+        return None
+    # `state N` lines read by NumPy; those with labels or a reward in Python.
+    plain = is_state & (n_tok == 2)
+    ids = np.zeros(state_at.size, np.int64)
+    is_plain = plain[state_at]
+    if is_plain.any():
+        keep = np.repeat(plain, lengths)
+        for k in range(5):  # blank the word "state"
+            keep[first[plain] + k] = False
+        got = _floats(b[keep])
+        if got is None or got.size != int(is_plain.sum()):
+            return None
+        if not np.all((got >= 0) & (got == np.floor(got))):
+            return None
+        ids[is_plain] = got.astype(np.int64)
     labels: dict[str, set[int]] = {}
     rewards: dict[int, float] = {}
-    for (_, tail), s in zip(states, ids.tolist()):
-        if not tail:
-            continue
+    for j in np.flatnonzero(~is_plain):
+        i = state_at[j]
+        parts = body[starts[i] : ends[i]].decode().split(None, 2)
+        if len(parts) < 2 or not parts[1].isdigit():
+            return None
+        s = ids[j] = int(parts[1])
+        tail = parts[2].strip() if len(parts) > 2 else ""
         if tail.startswith("["):
             close = tail.find("]")
             if close < 0:
@@ -467,44 +572,30 @@ def _drn_body_fast(lines, model_at, n_states):
                 rewards[s] = float(tail[1:close].split(",")[0])
             except ValueError:
                 return None
+            if not math.isfinite(rewards[s]):
+                return None
             tail = tail[close + 1 :]
-        if ":" in tail:
-            return None
         for name in tail.split():
             labels.setdefault(name, set()).add(s)
-    rest = _DRN_NOT_TRANSITION.sub("", body)
-    n_trans = sum(counts)
-    if rest.count(":") != n_trans:
+    if ids.min() < 0 or ids.max() >= n_states:
         return None
-    # One transition a line: every value is read below, and no line holds two.
-    if _TWO_COLONS.search(rest):
-        return None
+    # Each state owns the transition lines up to the next state line.
+    before = np.concatenate([[0], np.cumsum(is_trans)])
+    bounds = np.concatenate([state_at, [starts.size]])
+    counts = before[bounds[1:]] - before[bounds[:-1]]
+    src = np.repeat(ids, counts)
+    where = model_at + 1 + np.flatnonzero(is_trans)  # file line numbers
+    return src, dst_f.astype(np.int64), prob, where, labels, rewards
+
+
+def _floats(selected: np.ndarray) -> np.ndarray | None:
+    """The whitespace-separated numbers in `selected` bytes (None: unreadable)."""
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a value NumPy cannot read: fall back
+        warnings.simplefilter("error")  # a value NumPy cannot read
         try:
-            values = np.fromstring(rest.replace(":", " "), sep=" ")
+            return np.fromstring(selected.tobytes().decode(), sep=" ")
         except (ValueError, DeprecationWarning):
             return None
-    if values.size != 2 * n_trans:
-        return None
-    dst_f, prob = values[0::2], values[1::2]
-    if not np.all((dst_f >= 0) & (dst_f == np.floor(dst_f))):
-        return None
-    if not np.all(np.isfinite(prob) & (prob >= 0) & (prob <= 1)):
-        return None
-    src = np.repeat(ids.astype(np.int64), counts)
-    # Line numbers only for messages: each state line and the lines after it.
-    n_lines = [c.count("\n") + 1 for c in chunks[1:]]
-    first = model_at + 1 + np.concatenate([[0], np.cumsum(n_lines)[:-1]])
-    offs = np.arange(src.size) - np.repeat(np.cumsum([0] + counts[:-1]), counts)
-    return (
-        src,
-        dst_f.astype(np.int64),
-        prob,
-        np.repeat(first, counts) + 2 + offs,
-        (labels),
-        rewards,
-    )
 
 
 def read_mdp_tra(path: str | os.PathLike, *, normalize: bool = False) -> ExplicitMdp:
