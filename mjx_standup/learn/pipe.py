@@ -124,8 +124,8 @@ def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> P
 
 
 def _lead(cfg: PipeConfig, env, size: int):
-    """(reset, step, lead states, params, initial observation): the R repetition
-    robots in a batch of `size` (rows ≥ R repeat robot 0), reset."""
+    """(batched step, reset states, params, the unperturbed initial observation)
+    of the R repetition robots in a batch of `size` (rows ≥ R repeat robot 0)."""
     keys, params = _perturbations(cfg)
     reset, step = _batched(env)
     lead = np.where(np.arange(size) < cfg.repetitions, np.arange(size), 0)
