@@ -117,7 +117,7 @@ def learning_batch(batch: int, seed: int, preset: str):
     )
 
 
-def pipe_branches(preset: str, chunk: int):
+def pipe_branches(preset: str):
     """Per-branch periods of `preset`'s pipe on MuJoCo C, prefix by prefix."""
     from mjx_standup import presets
     from mjx_standup.learn import pipe
@@ -128,9 +128,9 @@ def pipe_branches(preset: str, chunk: int):
     log = _recorder(env)
     pipe.generate(cfg, env)
     r = cfg.repetitions
-    lead = [x[:r] for x in log if x.shape[0] == r]  # the prefix robots' steps
+    lead = [x for x in log if x.shape[0] == r]  # the prefix robots' steps
     branch = [x for x in log if x.shape[0] != r]  # one row per prefix
-    return np.stack(lead) if lead else np.zeros((0, r)), np.stack(branch), chunk
+    return np.stack(lead) if lead else np.zeros((0, r)), np.stack(branch)
 
 
 def main(argv=None):
@@ -193,7 +193,8 @@ def _learning(args) -> dict:
 
 
 def _pipe(args) -> dict:
-    lead, branch, chunk = pipe_branches(args.preset, args.chunk)
+    lead, branch = pipe_branches(args.preset)
+    chunk = args.chunk
     jobs = branch.ravel()  # prefix-major, as the streamed pipe orders them
     n_rows = branch.shape[1]
     per_chunk = math.ceil(n_rows / chunk)

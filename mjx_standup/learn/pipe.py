@@ -237,10 +237,19 @@ def _branch_fn(env: StandupEnv, slots: int, mesh=None):
             job = jnp.where(take, new_job, job)
             next_job = next_job + jnp.sum(take).astype(jnp.int32)
             busy = (busy & ~over) | take
-            fresh = load(job)
-            state = rb.where(take, fresh[0], state)
-            move = rb.where(take, fresh[1], move)
-            skip = jnp.where(take, fresh[2], skip)
+
+            def fresh(args):
+                state, move, skip = args
+                new = load(job)
+                return (
+                    rb.where(take, new[0], state),
+                    rb.where(take, new[1], move),
+                    jnp.where(take, new[2], skip),
+                )
+
+            state, move, skip = jax.lax.cond(
+                jnp.any(take), fresh, lambda x: x, (state, move, skip)
+            )
             return state, move, skip, job, busy, next_job, obs, outcome
 
         c = (state, move, skip, job, busy, jnp.int32(k), obs, outcome)

@@ -64,14 +64,7 @@ def _decode_lines(path, data: bytes) -> list[str]:
 
 
 def _read_lines(path: str | os.PathLike) -> list[str]:
-    try:
-        return Path(path).read_text().splitlines()
-    except FileNotFoundError:
-        raise ModelFileError(path, None, "no such file") from None
-    except UnicodeDecodeError:
-        raise ModelFileError(path, None, "not a text file") from None
-    except OSError as e:
-        raise ModelFileError(path, None, e.strerror or str(e)) from None
+    return _decode_lines(path, _read_bytes(path))
 
 
 def _number(path, lineno, text, kind):
@@ -221,7 +214,6 @@ def read_tra(
         prob_a, where_a = np.asarray(prob, np.float64), np.asarray(where)
     if not src_a.size:
         raise ModelFileError(path, None, "no transitions")
-    src = src_a
     n = int(max(src_a.max(), dst_a.max())) + 1
     if declared_states is not None:
         if n > declared_states:
@@ -230,9 +222,9 @@ def read_tra(
                 path, int(where_a[i]), f"state id beyond the declared {declared_states}"
             )
         n = declared_states
-    if declared_trans is not None and declared_trans != len(src):
+    if declared_trans is not None and declared_trans != src_a.size:
         raise ModelFileError(
-            path, None, f"declares {declared_trans} transitions but has {len(src)}"
+            path, None, f"declares {declared_trans} transitions but has {src_a.size}"
         )
     order = np.lexsort((dst_a, src_a))
     src_a, dst_a, prob_a, where_a = (
@@ -440,6 +432,21 @@ def _drn_header(path, lines) -> tuple[int, int]:
     return n_states, model_at
 
 
+def _state_tail(tail: str) -> tuple[str | None, list[str]]:
+    """(the first state reward's text or None, the label names) of what follows
+    `state N` on its line: `[r] a b`, `[r1, r2] a`, `a b` (ValueError: an unclosed
+    '[')."""
+    tail = tail.strip()
+    reward = None
+    if tail.startswith("["):  # state rewards: [r] or [r1, r2, ...]
+        close = tail.find("]")
+        if close < 0:
+            raise ValueError("unclosed state reward '['")
+        reward = tail[1:close].split(",")[0].strip()
+        tail = tail[close + 1 :]
+    return reward, tail.split()
+
+
 def _drn_body(path, lines, model_at, n_states):
     """The DRN model body read line by line, every problem named with its line:
     (src, dst, prob, line numbers, labels, rewards)."""
@@ -456,15 +463,13 @@ def _drn_body(path, lines, model_at, n_states):
             state = _number(path, i + 1, parts[1], int)
             if state >= n_states:
                 raise ModelFileError(path, i + 1, f"state {state} beyond @nr_states")
-            rest = " ".join(parts[2:])
-            if rest.startswith("["):  # state rewards: [r] or [r1, r2, ...]
-                close = rest.find("]")
-                if close < 0:
-                    raise ModelFileError(path, i + 1, "unclosed state reward '['")
-                first = rest[1:close].split(",")[0].strip()
-                rewards[state] = _reward(path, i + 1, first)
-                rest = rest[close + 1 :]
-            for name in rest.split():
+            try:
+                reward, names = _state_tail(" ".join(parts[2:]))
+            except ValueError as e:
+                raise ModelFileError(path, i + 1, str(e)) from None
+            if reward is not None:
+                rewards[state] = _reward(path, i + 1, reward)
+            for name in names:
                 labels.setdefault(name, set()).add(state)
         elif parts[0] == "action":
             if state < 0:
@@ -563,19 +568,15 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
         if len(parts) < 2 or not parts[1].isdigit():
             return None
         s = ids[j] = int(parts[1])
-        tail = parts[2].strip() if len(parts) > 2 else ""
-        if tail.startswith("["):
-            close = tail.find("]")
-            if close < 0:
-                return None
-            try:
-                rewards[s] = float(tail[1:close].split(",")[0])
-            except ValueError:
-                return None
-            if not math.isfinite(rewards[s]):
-                return None
-            tail = tail[close + 1 :]
-        for name in tail.split():
+        try:
+            reward, names = _state_tail(parts[2] if len(parts) > 2 else "")
+            if reward is not None:
+                rewards[s] = float(reward)
+        except ValueError:
+            return None
+        if reward is not None and not math.isfinite(rewards[s]):
+            return None
+        for name in names:
             labels.setdefault(name, set()).add(s)
     if ids.min() < 0 or ids.max() >= n_states:
         return None
