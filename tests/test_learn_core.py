@@ -290,3 +290,31 @@ def test_growth_hook_adds_states_the_mapper_then_finds():
     q = qlearn.init(7, 4).at[2, 1].set(5.0)
     q2 = qlearn.grow(q, 8)
     assert q2.shape == (8, 4) and float(q2[2, 1]) == 5.0 and float(q2[7, 0]) == 10.0
+
+
+@pytest.mark.parametrize("capacity", [64, 700, 4096])
+def test_counts_insert_equals_one_sort_of_everything(capacity):
+    # The table grows batch by batch through `_insert`; the reference sorts the
+    # table and the batch together (`_merge`), the earlier way, overflow included.
+    rng = np.random.default_rng(capacity)
+    c = M.Counts.empty(capacity, n_actions=7)
+    ref = (c.key_sa, c.key_next, c.n)
+    lost = 0.0
+    for b in (300, 1, 250, 400):
+        s, a, sn = random_transitions(rng, b)
+        w = rng.choice([0.0, 1.0, 2.5], size=b).astype(np.float32)
+        c = M.add(c, s, a, sn, w)
+        key = np.where(w > 0, s * 7 + a, M.EMPTY).astype(np.int32)
+        nxt = np.where(w > 0, sn, M.EMPTY).astype(np.int32)
+        ks, kn, n, size, gone = M._merge(
+            jnp.concatenate([ref[0], jnp.asarray(key)]),
+            jnp.concatenate([ref[1], jnp.asarray(nxt)]),
+            jnp.concatenate([ref[2], jnp.asarray(w)]),
+            capacity,
+        )
+        ref, lost = (ks, kn, n), lost + float(gone)
+        for x, y in zip((c.key_sa, c.key_next, c.n), ref):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert int(c.size) == int(size)
+        assert float(c.overflow) == pytest.approx(lost)
+    assert (lost > 0) == (capacity == 64)

@@ -6,10 +6,13 @@ table sorted by (s·A + a, s'): `key_sa` [C] int32, `key_next` [C] int32 and `n`
 float32, with `size` used rows. Memory is 12 bytes a row, stated by the capacity
 (`Counts.nbytes`): 2^22 rows = 48 MiB hold every transition a paper-scale run sees.
 
-Adding a batch of transitions is one jitted merge: concatenate, sort by the two keys,
-sum equal keys (`segment_sum`), keep the first C unique keys. Triples that do not fit
-are never dropped silently: their number of observations is added to `overflow`, which
-every report shows. The same merge joins tables from several batches or devices.
+Adding a batch of transitions is one jitted program: the batch is sorted by the two
+keys and its equal keys summed (`segment_sum`), then inserted into the sorted table
+(binary search for each key, equal keys add, new keys shift the rows after them), so
+the work is linear in the table, not a sort of it (1.6 s a batch at 2^22 rows on a
+2-core CPU). The first C unique keys are kept; triples that do not fit are never
+dropped silently: their number of observations is added to `overflow`, which every
+report shows. The same program joins tables from several batches or devices.
 
 `rescale` is the reference monitor's rule for runtime evidence: the counts of an
 (s, a) whose total exceeds K = 1000 are scaled so that they sum to K.
@@ -128,17 +131,74 @@ def _merge(key_sa, key_next, n, capacity):
     )
 
 
+def _lower_bound(t_sa, t_next, b_sa, b_next):
+    """For each key (b_sa, b_next): the first row of the sorted table whose key is
+    not smaller (lexicographic order), by a binary search of ⌈log2(C + 1)⌉ steps."""
+    capacity = t_sa.shape[0]
+    lo = jnp.zeros(b_sa.shape, jnp.int32)
+    hi = jnp.full(b_sa.shape, capacity, jnp.int32)
+
+    def step(_, bounds):
+        lo, hi = bounds
+        mid = (lo + hi) // 2
+        m = jnp.minimum(mid, capacity - 1)
+        ms, mn = t_sa[m], t_next[m]
+        less = (mid < hi) & ((ms < b_sa) | ((ms == b_sa) & (mn < b_next)))
+        return jnp.where(less, mid + 1, lo), jnp.where(less | (mid >= hi), hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, int(capacity).bit_length(), step, (lo, hi))
+    return lo
+
+
+def _insert(key_sa, key_next, n, b_sa, b_next, b_n):
+    """The sorted table with sorted unique keys (b_sa, b_next) added (EMPTY =
+    padding): equal keys sum, new keys are inserted in order, and what falls past
+    the capacity is returned as lost (pure; what `_merge` of both gives, in work
+    linear in the table instead of a sort of it)."""
+    capacity = key_sa.shape[0]
+    valid = (b_sa != EMPTY) & (b_n > 0)
+    pos = _lower_bound(key_sa, key_next, b_sa, b_next)
+    at = jnp.minimum(pos, capacity - 1)
+    match = valid & (pos < capacity) & (key_sa[at] == b_sa) & (key_next[at] == b_next)
+    n = n.at[jnp.where(match, pos, capacity)].add(b_n, mode="drop")
+    new = valid & ~match
+    # A table row moves down by the number of new keys inserted at or before it;
+    # a new key lands at its insertion point plus the new keys before it.
+    before = jnp.zeros(capacity + 1, jnp.int32).at[jnp.where(new, pos, capacity)].add(
+        new.astype(jnp.int32)
+    )
+    row_to = jnp.arange(capacity, dtype=jnp.int32) + jnp.cumsum(before)[:capacity]
+    new_to = jnp.where(new, pos + jnp.cumsum(new) - 1, 2 * capacity + 1)
+    used = key_sa != EMPTY
+    lost = jnp.sum(jnp.where(used & (row_to >= capacity), n, 0.0)) + jnp.sum(
+        jnp.where(new & (new_to >= capacity), b_n, 0.0)
+    )
+    dest = jnp.concatenate([jnp.where(used, row_to, 2 * capacity + 1), new_to])
+    out = [
+        jnp.full(capacity, fill, x.dtype).at[dest].set(x, mode="drop")
+        for fill, x in (
+            (EMPTY, jnp.concatenate([key_sa, b_sa])),
+            (EMPTY, jnp.concatenate([key_next, b_next])),
+            (0.0, jnp.concatenate([n, b_n])),
+        )
+    ]
+    size = jnp.minimum(jnp.sum(used) + jnp.sum(new), capacity).astype(jnp.int32)
+    return (*out, size, lost)
+
+
 @partial(jax.jit, static_argnames=("n_actions",))
 def _add(counts_arrays, s, a, s_next, weight, n_actions):
+    """The batch sorted and summed by itself (`_merge`, work of its own size), then
+    inserted into the sorted table (`_insert`, linear in the table)."""
     key_sa, key_next, n, overflow = counts_arrays
-    capacity = key_sa.shape[0]
     ok = weight > 0
-    ks = jnp.concatenate([key_sa, jnp.where(ok, s * n_actions + a, EMPTY)])
-    kn = jnp.concatenate([key_next, jnp.where(ok, s_next, EMPTY)])
-    w = jnp.concatenate([n, jnp.where(ok, weight, 0.0)])
-    ks, kn, w, size, lost = _merge(
-        ks.astype(jnp.int32), kn.astype(jnp.int32), w, capacity
+    b_sa, b_next, b_n, _, _ = _merge(
+        jnp.where(ok, s * n_actions + a, EMPTY).astype(jnp.int32),
+        jnp.where(ok, s_next, EMPTY).astype(jnp.int32),
+        jnp.where(ok, weight, 0.0),
+        s.shape[0],
     )
+    ks, kn, w, size, lost = _insert(key_sa, key_next, n, b_sa, b_next, b_n)
     return ks, kn, w, size, overflow + lost
 
 
