@@ -72,8 +72,8 @@ def run_mjx(env, keys, params, sequence):
     import jax
     import jax.numpy as jnp
 
-    from mjx_standup.learn.loop import chunk_size
     from mjx_standup.sim.env import batch_rollout
+    from mjx_standup.sim.robots import chunk_size
 
     n = keys.shape[0]
     size = chunk_size(n)

@@ -20,6 +20,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from conftest import TINY_PIPE  # noqa: E402
 
 from mjx_standup import set_dtype, shard  # noqa: E402
+from mjx_standup.sim import robots as rb  # noqa: E402
 
 COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute")
 
@@ -44,7 +45,7 @@ def main(run: str, out: str) -> None:
     R.learn(learned, cfg, env=env)
     # The compiled sharded programs of that run and that pipe, for collectives.
     table, grid, _ = pipe.load(os.path.join(run, "states.npz"))
-    b = shard.padded(loop.chunk_size(cfg.batch))
+    b = shard.padded(rb.chunk_size(cfg.batch))
     fn = loop._stream_fn(
         env, cfg.max_steps, cfg.rewards, b // shard.count(), shard.mesh()
     )

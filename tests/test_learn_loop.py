@@ -12,6 +12,7 @@ import pytest
 from mjx_standup.learn import loop, pipe
 from mjx_standup.learn import run as R
 from mjx_standup.learn.qlearn import Q_INIT
+from mjx_standup.sim import robots as rb
 
 
 def new_run(tmp_path, states, name):
@@ -151,7 +152,7 @@ def test_streamed_episodes_equal_the_lockstep_program(
     """6 episodes (one with a dead knee, frictions 0.8..1.2) streamed in chunks of 4
     (the second padded) through 2 robots that take the episodes in turn equal the
     same episodes played by the lockstep program chunk by chunk, step by step (on
-    a CPU in float64 play chunks; see loop.CPU_FLOAT64_CHUNK). The default, one
+    a CPU in float64 play chunks; see robots.CPU_FLOAT64_CHUNK). The default, one
     robot an episode, is the same program with as many robots as episodes (the
     sharded learning run of tests/test_shard.py plays it)."""
     import dataclasses
@@ -164,8 +165,8 @@ def test_streamed_episodes_equal_the_lockstep_program(
     from mjx_standup.sim.env import EnvParams
     from mjx_standup.sim.faults import parse_fault
 
-    monkeypatch.setattr(loop, "CPU_FLOAT64_CHUNK", learn_cfg.batch)
-    assert loop.chunk_size(6) == learn_cfg.batch == 4
+    monkeypatch.setattr(rb, "CPU_FLOAT64_CHUNK", learn_cfg.batch)
+    assert rb.chunk_size(6) == learn_cfg.batch == 4
     table, grid, _ = pipe.load(tiny_states)
     q = qlearn.init(int(table.n))[None]
     keys = jax.random.split(jax.random.PRNGKey(5), 6)

@@ -164,8 +164,10 @@ def _insert(key_sa, key_next, n, b_sa, b_next, b_n):
     new = valid & ~match
     # A table row moves down by the number of new keys inserted at or before it;
     # a new key lands at its insertion point plus the new keys before it.
-    before = jnp.zeros(capacity + 1, jnp.int32).at[jnp.where(new, pos, capacity)].add(
-        new.astype(jnp.int32)
+    before = (
+        jnp.zeros(capacity + 1, jnp.int32)
+        .at[jnp.where(new, pos, capacity)]
+        .add(new.astype(jnp.int32))
     )
     row_to = jnp.arange(capacity, dtype=jnp.int32) + jnp.cumsum(before)[:capacity]
     new_to = jnp.where(new, pos + jnp.cumsum(new) - 1, 2 * capacity + 1)

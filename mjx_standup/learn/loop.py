@@ -458,7 +458,7 @@ def play(
     [G, S, 730], group [B], params per robot (`per_robot`), ε one number or one
     per robot.
 
-    The episodes run in chunks of `chunk_size(B)` rounded up to a multiple of the
+    The episodes run in chunks of `robots.chunk_size(B)` rounded up to a multiple of the
     device count (every chunk padded to that size, so one compiled program serves
     them all), each chunk sharded over the devices (mjx_standup.shard). On MJX a
     chunk streams through `slots` simulated robots (None: one per episode), one
@@ -474,7 +474,7 @@ def play(
             env, keys, values, group, params, table, grid, max_steps, rewards,
             eps, sample_mode, start_mode, action_decay,
         )  # fmt: skip
-    size = shard.padded(chunk_size(batch))
+    size = shard.padded(rb.chunk_size(batch))
     if lockstep:
         fn = _episode_fn(env, max_steps, rewards, shard.mesh())
     else:
@@ -568,20 +568,6 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
         sid = sid2
         alive = alive & ~done
     return rec.map(jnp.asarray)
-
-
-# XLA:CPU (jaxlib 0.10.2) wedges running the float64 episode program on more
-# than a few dozen robots: every thread parks on a futex at 0 % CPU (batches of
-# 48 and 96 hung on the 2-core VM, 24 ran; float32 at 48 ran). On a CPU in float64
-# the robots therefore run in chunks of CPU_FLOAT64_CHUNK.
-CPU_FLOAT64_CHUNK = 24
-
-
-def chunk_size(batch: int) -> int:
-    """Robots per call of the episode program (see CPU_FLOAT64_CHUNK)."""
-    if jax.default_backend() == "cpu" and jax.config.read("jax_enable_x64"):
-        return min(batch, CPU_FLOAT64_CHUNK)
-    return batch
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):

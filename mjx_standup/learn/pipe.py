@@ -146,7 +146,7 @@ def _samples_stream(cfg: PipeConfig, env, progress):
     each)."""
     r, actions = cfg.repetitions, np.asarray(cfg.action_ids())
     rows = cfg.prefixes * r * actions.size
-    slots = shard.padded(min(cfg.chunk, rows))
+    slots = shard.padded(rb.chunk_size(min(cfg.chunk, rows)))
     size = shard.padded(r)
     step, state, params, init_obs = _lead(cfg, env, size)
     starts = [state]

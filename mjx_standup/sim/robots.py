@@ -1,8 +1,10 @@
-"""Per-robot helpers for batched MJX programs: gather, select and precision.
+"""Per-robot helpers for batched MJX programs: gather, select, precision and how
+many robots one program may hold.
 
 A batched program carries pytrees (EnvState, EnvParams, ...) whose leaves have a
 leading robot axis; these helpers gather robots by index and select per robot
-between two such trees, and run a function at full float32 matmul precision.
+between two such trees, run a function at full float32 matmul precision, and cap
+the robots of one call where XLA:CPU cannot run more (`chunk_size`).
 """
 
 from __future__ import annotations
@@ -38,3 +40,18 @@ def full_precision(fn):
             return fn(*args, **kwargs)
 
     return wrapped
+
+
+# XLA:CPU (jaxlib 0.10.2) wedges running float64 MJX programs on more than a few
+# dozen robots: every thread parks on a futex at 0 % CPU (episode batches of 48 and
+# 96 hung on the 2-core VM, 24 ran; float32 at 48 ran; the pipe's branch program
+# hung with 208 robots). On a CPU in float64 a program therefore holds at most
+# CPU_FLOAT64_CHUNK robots.
+CPU_FLOAT64_CHUNK = 24
+
+
+def chunk_size(batch: int) -> int:
+    """Robots per call of a batched MJX program (see CPU_FLOAT64_CHUNK)."""
+    if jax.default_backend() == "cpu" and jax.config.read("jax_enable_x64"):
+        return min(batch, CPU_FLOAT64_CHUNK)
+    return batch
