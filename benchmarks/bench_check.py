@@ -11,6 +11,7 @@ in one run on one machine, for every label of the model (P=? [F label]):
 The answers are compared within our certified bound plus Storm's precision.
 
     python -m benchmarks.bench_check --scale small --out check.json
+    python -m benchmarks.bench_check --scale huge --out check_huge.json  # ~4M states
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ MODELS = {
         ("brp-2048-16", "brp.pm", {"N": 2048, "MAX": 16}),
         ("nand-20-3", "nand-5-2.pm", {"N": 20, "K": 3}),
     ],
+    # About 4M states (the issue's largest row): minutes to build and write.
+    "huge": [("brp-8192-35", "brp.pm", {"N": 8192, "MAX": 35})],
 }
 
 
