@@ -9,6 +9,7 @@
 #                                    # learn, a 3-iteration one-seed sweep
 #   bash benchmarks/gpu_paper.sh levers  # MJX step breakdown and cost levers, each
 #                                    # with the stand-up's goal rate
+#   bash benchmarks/gpu_paper.sh profile # its 5-minute form (breakdown, 2 variants)
 #   bash benchmarks/gpu_paper.sh stream  # the paper pipe on MuJoCo C (host cores) and
 #                                    # on MJX streamed; one learning batch
 #                                    # streamed and in lockstep (same seeds)
@@ -102,6 +103,15 @@ levers)
   stage levers 480 python3 -m benchmarks.gpu_levers --batch 4096 \
     --breakdown-batch 8192 --budget 430 --out runs/gpu/levers.jsonl
   ;;
+profile)
+  # The short form of `levers` for a call of about 5 minutes: the MJX step
+  # breakdown, float32 with and without the two cost levers, the C peer.
+  stage c_peer 45 python3 -m benchmarks.bench_sim --batch 4096 --backends mujoco \
+    --threads 16 --out runs/gpu/c4096.json
+  stage levers $((LIMIT - 90)) python3 -m benchmarks.gpu_levers --batch 4096 \
+    --breakdown-batch 8192 --budget $((LIMIT - 150)) --variants f32,f32-both \
+    --out runs/gpu/levers.jsonl
+  ;;
 stream)
   # Issue 12, item 3: no lockstep. The pipe on the host's cores gives the states.
   stage pipe_c 150 $MJX --backend mujoco statespace --preset paper \
@@ -147,7 +157,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, stream or stream1)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream or stream1)"
   exit 2
   ;;
 esac
