@@ -9,8 +9,9 @@ float32, with `size` used rows. Memory is 12 bytes a row, stated by the capacity
 Adding a batch of transitions is one jitted program: the batch is sorted by the two
 keys and its equal keys summed (`segment_sum`), then inserted into the sorted table
 (binary search for each key, equal keys add, new keys shift the rows after them), so
-the work is linear in the table, not a sort of it (1.6 s a batch at 2^22 rows on a
-2-core CPU). The first C unique keys are kept; triples that do not fit are never
+the work is linear in the table, not a sort of it (at 2^22 rows on a 2-core CPU a
+batch of 4,096 took 1.6 s sorted with the table, 0.09 s inserted). The first C
+unique keys are kept; triples that do not fit are never
 dropped silently: their number of observations is added to `overflow`, which every
 report shows. The same program joins tables from several batches or devices.
 
