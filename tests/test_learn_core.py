@@ -196,6 +196,34 @@ def test_nearest_matches_scipy_kdtree():
     np.testing.assert_array_equal(np.flatnonzero(usable)[ref_i], np.asarray(idx))
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_nearest_on_a_lattice_takes_the_lowest_index_of_equal_rows(dtype):
+    # Lattice points and the midpoints of two of them: many exact ties. Against a
+    # NumPy brute force over all rows (lowest index among the nearest), in both
+    # precisions (float64 inputs shortlist in float32 and rescore in float64).
+    import jax
+
+    rng = np.random.default_rng(8)
+    table = rng.integers(0, 6, size=(3000, 4)).astype(np.float64) * 0.25
+    usable = rng.random(3000) < 0.9
+    i, j = rng.integers(0, 3000, 400), rng.integers(0, 3000, 400)
+    x = np.concatenate([table[i], (table[i] + table[j]) / 2])
+    with jax.enable_x64(dtype == "float64"):
+        idx, d = mapper.nearest(
+            jnp.asarray(table.astype(dtype)),
+            jnp.asarray(usable),
+            jnp.asarray(x.astype(dtype)),
+            block=512,
+        )
+        idx, d = np.asarray(idx), np.asarray(d)
+    d2 = ((x[:, None, :] - table[None]) ** 2).sum(axis=2)
+    d2[:, ~usable] = np.inf
+    ref_i = np.argmin(d2, axis=1)  # the first of the minima: the lowest index
+    np.testing.assert_array_equal(idx, ref_i)
+    np.testing.assert_allclose(d, np.sqrt(d2.min(axis=1)), atol=1e-6)
+    assert np.sum(np.sum(d2 == d2.min(axis=1)[:, None], axis=1) > 1) > 100  # ties
+
+
 def test_map_states_rules():
     d = 25
     grid = mapper.Grid(jnp.full(d, -1.0), jnp.full(d, 1.0), jnp.full(d, 20.0))

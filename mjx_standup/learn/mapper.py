@@ -97,9 +97,10 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
     """(index, distance) of the nearest usable row for each x [B, D].
 
     Per block of rows, ‖x − y‖² = ‖x‖² + ‖y‖² − 2x·y (a matmul, on data centred on
-    the block's mean) shortlists `shortlist` candidates, which are then rescored
-    exactly as Σ(x − y)². The matmul form alone is not exact in float32: grid
-    neighbours differ by less than its cancellation error.
+    the block's mean, ranked in float32) shortlists `shortlist` candidates, which
+    are then rescored exactly as Σ(x − y)²; of equally near rows the lowest index
+    wins. The matmul form alone is not exact in float32: grid neighbours differ by
+    less than its cancellation error.
     """
     c = table_vectors.shape[0]
     block = min(block, c)
@@ -122,12 +123,16 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
                 - 2.0 * xc @ yc.T
             )
         d2 = jnp.where(okb[None], d2, jnp.inf)
-        _, cand = jax.lax.top_k(-d2, k)  # [B, k]
+        # The shortlist from float32 keys: XLA:CPU's top_k is about 40x slower in
+        # float64 (55 ms against 1.5 ms for 64 x 4,831), and the candidates are
+        # rescored in the input's precision below.
+        _, cand = jax.lax.top_k(-d2.astype(jnp.float32), k)  # [B, k]
         exact = jnp.sum((x[:, None, :] - yb[cand]) ** 2, axis=2)
         exact = jnp.where(okb[cand], exact, jnp.inf)
-        j = jnp.argmin(exact, axis=1)
-        d = jnp.take_along_axis(exact, j[:, None], axis=1)[:, 0]
-        i = jnp.take_along_axis(cand, j[:, None], axis=1)[:, 0]
+        # Among equally near rows the lowest index (here and, by the strict
+        # comparison, across blocks), whatever order the shortlist came in.
+        d = jnp.min(exact, axis=1)
+        i = jnp.min(jnp.where(exact == d[:, None], cand, block), axis=1)
         better = d < best_d
         return (
             jnp.where(better, d, best_d),
