@@ -204,15 +204,18 @@ def test_a_model_built_in_memory_is_checked_as_a_file_is():
             model.dtmc(broken)
 
 
-def test_repair_floor_line_tells_stopped_early_from_at_the_optimum():
-    from mjx_standup.cli.monitor import repair_floor
+def test_optimal_line_tells_stopped_early_from_at_the_optimum():
+    from mjx_standup.cli.verify import optimal_line
 
     model, w = two_action_model()
-    unsafe = ["fallen", "collided", "far"]
+    best = optimal_bound(model)
+    assert optimal_line(best.failure) == (
+        "best any policy can do on this model: P(fail) = 0.01"
+    )
     # The δ schedule stops at σ(10) = 0.01: 0.0109 against the optimum 0.01.
     delta = repair(model, w)
-    line = repair_floor(model, delta.after, unsafe)
+    line = optimal_line(best.failure, delta.after, best.bound)
     assert "P(fail) = 0.01;" in line and "0.0009 above it" in line
     # Total repair leaves σ(10) = 1e-6: 0.01 + 9e-8, at the optimum within 1e-6.
     total = repair(model, w, mode="total")
-    assert "is at it" in repair_floor(model, total.after, unsafe)
+    assert "is at it" in optimal_line(best.failure, total.after, best.bound)

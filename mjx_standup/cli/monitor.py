@@ -24,6 +24,7 @@ from mjx_standup.cli.args import (
     unit,
 )
 from mjx_standup.cli.learn import learn_progress, pipe_progress
+from mjx_standup.cli.verify import optimal_line
 
 
 class _Status:
@@ -230,24 +231,6 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def repair_floor(model, after: float, unsafe, tol: float = 1e-6) -> str:
-    """A line telling how far repair could go at all: the least failure
-    probability of any policy over the model's tried actions (so a repair that
-    moves nothing is told apart from one that stopped early)."""
-    from mjx_standup.verify.repair import optimal_bound
-
-    best = optimal_bound(model, unsafe=list(unsafe))
-    gap = after - best.failure
-    where = (
-        f"the repaired σ is at it (within {tol:g})"
-        if gap <= best.bound + tol
-        else f"the repaired σ is {gap:.3g} above it"
-    )
-    return (
-        f"best any policy on this model can do: P(fail) = {best.failure:.6g}; " + where
-    )
-
-
 def cmd_demo(args) -> int:
     """The whole pipeline on a preset, from nothing (see the README)."""
     from mjx_standup import pipeline, presets
@@ -282,7 +265,10 @@ def cmd_demo(args) -> int:
         f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s\n"
         f"repaired policy written to {path}"
     )
-    print(repair_floor(lm.model, res.after, unsafe.split("|")))
+    from mjx_standup.verify.repair import optimal_bound
+
+    best = optimal_bound(lm.model, unsafe=unsafe.split("|"))
+    print(optimal_line(best.failure, res.after, best.bound))
     print("\n== 4/4 runtime monitoring under faults", file=sys.stderr)
     cfg = preset.monitor
     todo = preset.scenarios()

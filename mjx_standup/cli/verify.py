@@ -138,6 +138,20 @@ def _repair_run(args) -> int:
     return _report(args, model, res, unsafe, extra, header, path, args.optimal)
 
 
+def optimal_line(failure: float, after=None, bound: float = 0.0, tol=1e-6) -> str:
+    """The line of the least failure probability any policy over the model's tried
+    actions reaches (`verify.repair.optimal_bound`, its evaluation error `bound`),
+    and, given the repaired σ's P(F unsafe) `after`, where that stands against it
+    (so a repair that moves nothing is told apart from one that stopped early)."""
+    line = f"best any policy can do on this model: P(fail) = {failure:.6g}"
+    if after is None:
+        return line
+    gap = after - failure
+    if gap <= bound + tol:
+        return f"{line}; the repaired σ is at it (within {tol:g})"
+    return f"{line}; the repaired σ is {gap:.3g} above it"
+
+
 def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
     from mjx_standup.verify.repair import optimal_bound
 
@@ -167,8 +181,7 @@ def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
         f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
     )
     if "optimal_failure" in out:
-        best = out["optimal_failure"]
-        print(f"best any policy can do on this model: P(fail) = {best:.6g}")
+        print(optimal_line(out["optimal_failure"]))
     if written:
         print(f"repaired policy written to {written}")
     return 0
