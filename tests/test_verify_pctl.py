@@ -18,12 +18,31 @@ stormpy = pytest.importorskip("stormpy")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def random_dtmc(seed, n=60, out=3, inits=(0,), stiff=False):
+def _successors(rng, s, n, out, shape):
+    """Successors of s: anywhere ("random"); only later states ("acyclic"); within
+    s's block of 4 or in later blocks ("rings": small strongly connected parts)."""
+    if shape == "random":
+        pool = np.arange(n)
+    elif shape == "acyclic":
+        pool = np.arange(s + 1, n) if s + 1 < n else np.array([s])
+    else:
+        block = s // 4 * 4
+        ring = np.array([block + (s - block + 1) % min(4, n - block)])
+        pool = np.concatenate([ring, np.arange(block + 4, n)])
+        k = min(rng.integers(0, out) + 1, pool.size)
+        return np.concatenate([ring, rng.choice(pool[1:], k - 1, replace=False)])
+    k = min(rng.integers(1, out + 1), pool.size)
+    return rng.choice(pool, size=k, replace=False)
+
+
+def random_dtmc(seed, n=60, out=3, inits=(0,), stiff=False, shape="random"):
+    """A random DTMC; `shape` as in `_successors`, states then renumbered at
+    random (so that no solver may rely on the ids' order)."""
     rng = np.random.default_rng(seed)
     src, dst, prob = [], [], []
     for s in range(n):
-        k = rng.integers(1, out + 1)
-        succ = rng.choice(n, size=k, replace=False)
+        succ = _successors(rng, s, n, out, shape)
+        k = succ.size
         p = rng.dirichlet(np.ones(k))
         if stiff and s % 3 == 0:
             p = np.concatenate([[1 - 4e-4], p * 4e-4])
@@ -36,6 +55,11 @@ def random_dtmc(seed, n=60, out=3, inits=(0,), stiff=False):
         "b": np.flatnonzero(rng.random(n) < 0.1),
         "init": np.asarray(inits),
     }
+    if shape != "random":
+        ids = rng.permutation(n)
+        src, dst = ids[np.asarray(src)], ids[np.asarray(dst)]
+        labels = {k: np.sort(ids[v]) for k, v in labels.items() if k != "init"}
+        labels["init"] = np.asarray(inits)
     return Dtmc.from_coo(n, src, dst, prob, labels=labels, init=min(inits))
 
 
@@ -64,11 +88,13 @@ def storm_values(model, text):
     return np.asarray(stormpy.model_checking(model, prop).get_value_vector())
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_properties_agree_with_storm_at_every_initial_state(seed, tmp_path):
+@pytest.mark.parametrize(
+    "seed, shape", [(s, "random") for s in range(6)] + [(6, "acyclic"), (7, "rings")]
+)
+def test_properties_agree_with_storm_at_every_initial_state(seed, shape, tmp_path):
     from mjx_standup.verify.storm import to_storm
 
-    d = random_dtmc(seed, inits=(0, 7, 13), stiff=seed % 2 == 1)
+    d = random_dtmc(seed, inits=(0, 7, 13), stiff=seed % 2 == 1, shape=shape)
     model = to_storm(d)
     for text in PROPS:
         res = pctl.check(d, pctl.parse(text), inits=d.inits)
@@ -119,6 +145,37 @@ def test_a_stiff_chain_with_an_absorbing_init_is_exact_and_fast():
     # The stiff part itself, from state 1: certified by the direct solve.
     res = host.until(d.matrix(), d.mask("far"), inits=[1])
     assert res.certified and abs(res.at(1) - 1.0) <= res.bound + 1e-12
+
+
+@pytest.mark.parametrize(
+    "shape, how", [("acyclic", "triangular"), ("rings", "block-lu"), ("random", "lu")]
+)
+def test_direct_solve_follows_the_structure_and_equals_a_general_solve(shape, how):
+    """The maybe block solved in topological order of its components (triangular
+    when acyclic, block LU when they are small), else by SuperLU's ordering: each
+    equals scipy's general sparse solve of the same system."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from mjx_standup.verify.graph import prob01
+
+    n = 400
+    d = random_dtmc(11, n=n, out=4, stiff=True, shape=shape)
+    m = d.matrix().tocsr()
+    target = np.zeros(n, bool)
+    target[np.random.default_rng(0).choice(n, 40, replace=False)] = True
+    no, yes = prob01(m, target)
+    idx = np.flatnonzero(~no & ~yes)
+    a = m[idx][:, idx].tocsr()
+    c = np.asarray(m[idx][:, np.flatnonzero(yes)].sum(axis=1)).ravel()
+    assert idx.size > 100
+    x, v, used = host._direct(a, c)
+    system = (sp.identity(idx.size, format="csc") - a.tocsc()).tocsc()
+    assert used == how
+    np.testing.assert_allclose(x, spla.spsolve(system, c), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        v, spla.spsolve(system, np.ones(idx.size)), rtol=1e-9, atol=1e-12
+    )
 
 
 def test_host_and_jitted_solvers_agree(tmp_path):

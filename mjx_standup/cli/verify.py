@@ -19,9 +19,28 @@ def _unsafe(text: str) -> list[str]:
     return [u for u in text.split(",") if u]
 
 
+def _keep_freed_memory() -> None:
+    """Let glibc reuse freed memory instead of returning it to the system: a large
+    model's reading and solving allocate many arrays of 10-100 MB, each of which
+    would otherwise be mapped fresh and zeroed page by page (2 of 11 s at 4M
+    states). One-shot commands only; a no-op where malloc is not glibc's."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_max = -1, -4  # glibc's <malloc.h>
+    mallopt(m_mmap_max, 0)
+    mallopt(m_trim_threshold, 2**31 - 1)
+
+
 def cmd_check(args) -> int:
     from mjx_standup.verify.check import check_file, storm_agreement
 
+    _keep_freed_memory()
     fc = check_file(
         args.model,
         args.labels,

@@ -486,107 +486,195 @@ def _drn_body(path, lines, model_at, n_states):
     return src, dst, prob, where, labels, rewards
 
 
-_BLANK = np.zeros(256, bool)
-_BLANK[[9, 10, 13, 32]] = True
-_DIGIT = np.zeros(256, bool)
-_DIGIT[48:58] = True
+def _blank(x: np.ndarray) -> np.ndarray:
+    return (x == 32) | (x == 9) | (x == 10) | (x == 13)
+
+
+def _digit(x: np.ndarray) -> np.ndarray:
+    return (x - np.uint8(48)) < 10  # uint8 wraps below '0'
+
+
+def _windows(b: np.ndarray, lo: np.ndarray, width: int) -> np.ndarray:
+    """[n, width] the bytes b[lo : lo + width] of each position, in one gather
+    (blanks past the end)."""
+    if lo.size and int(lo.max()) + width > b.size:
+        b = np.concatenate([b, np.full(width, 32, np.uint8)])
+    rows = np.lib.stride_tricks.as_strided(
+        b, shape=(b.size - width + 1, width), strides=(1, 1), writeable=False
+    )
+    return rows[lo]
+
+
+def _leading(mask: np.ndarray) -> np.ndarray:
+    """How many leading entries of each row of a [n, w] bool array are True."""
+    padded = np.zeros((mask.shape[0], mask.shape[1] + 1), bool)
+    padded[:, :-1] = mask
+    return padded.argmin(axis=1)
+
+
+def _lead2() -> np.ndarray:
+    """[65536] how many of a uint16's two bytes (first = low, little-endian) are
+    leading blanks."""
+    lo, hi = np.divmod(np.arange(65536), 256)[::-1]
+    a, b = _blank(lo), _blank(hi)
+    return (a.astype(np.int64) + (a & b)).astype(np.int64)
+
+
+_LEAD2 = _lead2()
+
+
+def _skip(b: np.ndarray, pos: np.ndarray, stop: np.ndarray) -> np.ndarray:
+    """pos moved forward (in place) past blanks, never past stop (two bytes a
+    step, looked up in a table)."""
+    idx = np.arange(pos.size)
+    while idx.size:
+        at = pos[idx]
+        pair = np.ascontiguousarray(_windows(b, at, 2)).view("<u2").ravel()
+        n = np.minimum(_LEAD2[pair], stop[idx] - at)
+        pos[idx] = at + n
+        idx = idx[n == 2]
+    return pos
+
+
+def _integers(win: np.ndarray, n: np.ndarray) -> np.ndarray | None:
+    """The decimal integers written by the first n bytes of each window row, all
+    digits (None: one is empty or longer than 18 digits)."""
+    if n.size == 0:
+        return np.zeros(0, np.int64)
+    if n.min() < 1 or n.max() > min(18, win.shape[1]):
+        return None
+    val = np.zeros(n.size, np.int64)
+    for k in range(int(n.max())):
+        val = np.where(k < n, val * 10 + (win[:, k] - 48), val)
+    return val
 
 
 def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     """The DRN model body read by NumPy from its bytes: (src, dst, prob, line
     numbers, labels, rewards), or None for anything unusual (comments, non-ASCII
-    bytes, a line that is not `state N ...`, `action ...` or `N : p`; then the
-    file is read line by line for the precise message)."""
-    b = np.frombuffer(body, np.uint8)
-    if b.size == 0 or (b >= 128).any() or b"//" in body:
+    bytes, a line that is not `state N ...`, `action ...` or `N : p`, a number
+    written with more than 18 digits, a transition's ':' more than two blanks
+    from its target; then the file is read line by line for the precise
+    message).
+
+    Work is one pass over the bytes to find the lines, a few over the lines (each
+    a gather of a short window of bytes), and NumPy's C parser on the
+    probabilities; only states with labels or rewards are looked at in Python,
+    once per distinct line tail."""
+    if not body or not body.isascii() or b"//" in body or b"\0" in body:
         return None
+    # A final newline as a sentinel, then blanks that windows may read past it.
+    b = np.frombuffer(body + b"\n" + b" " * 64, np.uint8)
     nl = np.flatnonzero(b == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [b.size]])
-    lengths = np.diff(np.concatenate([starts, [b.size]]))
+    starts = np.concatenate([[0], nl[:-1] + 1])
+    first = _skip(b, starts, nl)  # first non-blank of each line
+    last = nl.copy()  # one past the last non-blank
+    while True:
+        back = (last > first) & _blank(b[last - 1])
+        if not back.any():
+            break
+        last -= back
+    head = np.where(last > first, b[first], 0)
 
-    def per_line(positions):  # how many of these byte positions each line holds
-        return np.bincount(np.searchsorted(nl, positions), minlength=starts.size)
+    def word(w: bytes) -> np.ndarray:  # the lines whose first token is w
+        at = np.flatnonzero(head == w[0])
+        win = _windows(b, first[at], len(w) + 1)
+        ok = _blank(win[:, -1])
+        for k in range(1, len(w)):
+            ok &= win[:, k] == w[k]
+        return at[ok]
 
-    # Tokens: maximal runs of bytes that are neither blank nor ':' ("N : p").
-    sep = _BLANK[b] | (b == 58)
-    tok = np.flatnonzero(~sep & np.concatenate([[True], sep[:-1]]))
-    n_tok = per_line(tok)
-    colons = per_line(np.flatnonzero(b == 58))
-    has = n_tok > 0
-    first = np.full(starts.size, b.size - 1)
-    first[has] = tok[np.searchsorted(tok, starts[has])]
-    last = b.size - 1
-
-    def word(w: bytes) -> np.ndarray:
-        ok = has.copy()
-        for k, ch in enumerate(w):
-            ok &= b[np.minimum(first + k, last)] == ch
-        return (
-            ok & (first + len(w) <= last) & _BLANK[b[np.minimum(first + len(w), last)]]
-        )
-
-    is_state = word(b"state")
-    is_action = word(b"action")
-    is_trans = has & _DIGIT[b[first]] & (colons == 1) & (n_tok == 2)
-    if not np.all(is_state | is_action | is_trans | ~has) or not is_state.any():
-        return None
-    if np.any(colons[~is_trans] > 0):
-        return None  # a ':' in a state's labels or rewards
-    state_at = np.flatnonzero(is_state)
-    if has[: state_at[0]].any():
+    state_at, action_at = word(b"state"), word(b"action")
+    ti = np.flatnonzero(_digit(head))  # transition lines `N : p`
+    if (
+        state_at.size == 0
+        or state_at.size + action_at.size + ti.size != np.count_nonzero(head)
+    ):
+        return None  # a line that is none of the three
+    if np.count_nonzero(head[: state_at[0]]):
         return None  # something before the first state
-    # Transitions: every value of their lines, read by NumPy in C.
-    values = _floats(np.where(b == 58, 32, b)[np.repeat(is_trans, lengths)])
-    n_trans = int(is_trans.sum())
-    if values is None or values.size != 2 * n_trans:
+    # `N : p`: digits, blanks, the line's one ':' (and the file's ':' are only
+    # these), blanks, one value.
+    t0, t1 = first[ti], last[ti]
+    id_width = len(str(max(n_states - 1, 0)))  # the widest state id
+    win = _windows(b, t0, id_width + 4)
+    n_d = _leading(_digit(win))
+    colon = _leading(win != 58)
+    k = np.arange(win.shape[1])
+    gap = (k >= n_d[:, None]) & (k < colon[:, None])
+    if not (
+        np.all(colon < win.shape[1])
+        and np.all(colon > n_d)
+        and np.all(t0 + colon < t1 - 1)
+        and np.all(_blank(win) | ~gap)
+        and body.count(b":") == ti.size
+    ):
         return None
-    dst_f, prob = values[0::2], values[1::2]
-    if not np.all((dst_f >= 0) & (dst_f == np.floor(dst_f))):
+    dst = _integers(win, n_d)
+    if dst is None:
+        return None
+    colon = t0 + colon
+    p0 = _skip(b, colon + 1, t1)
+    if not np.all((p0 > colon + 1) & (p0 < t1)):
+        return None
+    # The probabilities, one row of bytes each padded with blanks, read by NumPy.
+    n_p = t1 - p0
+    win = _windows(b, p0, int(n_p.max()) + 1)
+    inside = np.arange(win.shape[1]) < n_p[:, None]
+    if np.any((win <= 32) & inside):
+        return None  # a blank inside a probability: more than one value
+    prob = _floats(np.where(inside, win, np.uint8(32)))
+    if prob is None or prob.size != ti.size:
         return None
     if not np.all(np.isfinite(prob) & (prob >= 0) & (prob <= 1)):
         return None
-    # `state N` lines read by NumPy; those with labels or a reward in Python.
-    plain = is_state & (n_tok == 2)
-    ids = np.zeros(state_at.size, np.int64)
-    is_plain = plain[state_at]
-    if is_plain.any():
-        keep = np.repeat(plain, lengths)
-        for k in range(5):  # blank the word "state"
-            keep[first[plain] + k] = False
-        got = _floats(b[keep])
-        if got is None or got.size != int(is_plain.sum()):
-            return None
-        if not np.all((got >= 0) & (got == np.floor(got))):
-            return None
-        ids[is_plain] = got.astype(np.int64)
+    # `state N [tail]`: ids by NumPy; tails (labels, rewards) once per distinct.
+    s_end = last[state_at]
+    s0 = _skip(b, first[state_at] + 5, s_end)
+    win = _windows(b, s0, id_width + 1)
+    n_d = np.minimum(_leading(_digit(win)), s_end - s0)
+    ids = _integers(win, n_d)
+    if ids is None:
+        return None
+    s1 = s0 + n_d
+    tail_at = _skip(b, s1.copy(), s_end)
+    if not np.all((s1 == s_end) | (tail_at > s1)) or ids.max() >= n_states:
+        return None
     labels: dict[str, set[int]] = {}
     rewards: dict[int, float] = {}
-    for j in np.flatnonzero(~is_plain):
-        i = state_at[j]
-        parts = body[starts[i] : ends[i]].decode().split(None, 2)
-        if len(parts) < 2 or not parts[1].isdigit():
-            return None
-        s = ids[j] = int(parts[1])
-        try:
-            reward, names = _state_tail(parts[2] if len(parts) > 2 else "")
-            if reward is not None:
-                rewards[s] = float(reward)
-        except ValueError:
-            return None
-        if reward is not None and not math.isfinite(rewards[s]):
-            return None
-        for name in names:
-            labels.setdefault(name, set()).add(s)
-    if ids.min() < 0 or ids.max() >= n_states:
-        return None
+    tailed = np.flatnonzero(tail_at < s_end)
+    if tailed.size:
+        lo, hi = tail_at[tailed], s_end[tailed]
+        uniq, inverse = np.unique(_tails(b, lo, hi), return_inverse=True)
+        order = np.argsort(inverse, kind="stable")
+        groups = np.split(ids[tailed][order], np.cumsum(np.bincount(inverse))[:-1])
+        for text, members in zip(uniq, groups):
+            try:
+                reward, names = _state_tail(text.decode())
+                r = None if reward is None else float(reward)
+            except ValueError:
+                return None
+            if r is not None and not math.isfinite(r):
+                return None
+            if r is not None:
+                rewards.update(dict.fromkeys(members.tolist(), r))
+            for name in names:
+                labels.setdefault(name, set()).update(members.tolist())
     # Each state owns the transition lines up to the next state line.
-    before = np.concatenate([[0], np.cumsum(is_trans)])
-    bounds = np.concatenate([state_at, [starts.size]])
-    counts = before[bounds[1:]] - before[bounds[:-1]]
+    counts = np.diff(np.searchsorted(ti, np.concatenate([state_at, [nl.size]])))
     src = np.repeat(ids, counts)
-    where = model_at + 1 + np.flatnonzero(is_trans)  # file line numbers
-    return src, dst_f.astype(np.int64), prob, where, labels, rewards
+    where = model_at + 1 + ti  # file line numbers
+    return src, dst, prob, where, labels, rewards
+
+
+def _tails(b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The byte strings b[lo:hi] as one fixed-width bytes array."""
+    width = int((hi - lo).max())
+    out = np.zeros((lo.size, width), np.uint8)
+    for k in range(width):
+        inside = lo + k < hi
+        out[inside, k] = b[lo[inside] + k]
+    return out.view(f"S{width}").ravel()
 
 
 def _floats(selected: np.ndarray) -> np.ndarray | None:
@@ -594,7 +682,7 @@ def _floats(selected: np.ndarray) -> np.ndarray | None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a value NumPy cannot read
         try:
-            return np.fromstring(selected.tobytes().decode(), sep=" ")
+            return np.fromstring(selected.tobytes(), sep=" ")
         except (ValueError, DeprecationWarning):
             return None
 

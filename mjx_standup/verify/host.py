@@ -3,8 +3,11 @@ one-shot path of `mjx-standup check`, which pays no import or compile of JAX.
 
 For each property, on the states reachable from the initial states only:
 1. graph precomputation (`graph.prob01`): P = 0 and P = 1 states, the rest `maybe`;
-2. a direct sparse LU solve (SuperLU) of (I − P_mm) x = c, and of (I − P_mm) v = 1
-   (v: the expected number of steps in `maybe`);
+2. a direct solve of (I − P_mm) x = c, and of (I − P_mm) v = 1 (v: the expected
+   number of steps in `maybe`): unknowns in the reverse topological order of the
+   strongly connected components, so that an acyclic block is one triangular
+   substitution and one of small components an LU without fill outside them;
+   SuperLU's own ordering where a component is large;
 3. the certificate of `reach.certify`: η from the residuals, l = x − ηv and
    u = x + ηv, checked numerically to satisfy F(u) ≤ u and F(l) ≥ l for the
    monotone operator F(y) = P_mm y + c, whose fixed point on `maybe` is unique, so
@@ -27,12 +30,16 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from mjx_standup.verify.graph import prob01, reachable_from
 
 DEFAULT_EPSILON = 1e-6
 EPS = np.finfo(np.float64).eps
+# Largest strongly connected component solved in topological order by an LU
+# without reordering (fill stays inside its block and the rows below it).
+_SMALL_COMPONENT = 64
 
 
 @dataclass(frozen=True)
@@ -89,19 +96,53 @@ def _interval(a, c, lo, up, epsilon, max_sweeps, clip=(0.0, 1.0)):
     return lo, up, k
 
 
+def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """(x, v, how): x and v solve (I − A) x = c and (I − A) v = 1, by the structure
+    of A; how is "triangular", "block-lu" or "lu".
+
+    The strongly connected components of A, in the reverse topological order
+    scipy labels them (checked on every edge, not assumed), order the unknowns so
+    that each depends only on earlier ones: with every component a single state
+    the system is triangular and solved by one substitution per right-hand side;
+    with small components it is block triangular and an LU in that order fills
+    in only inside and below the diagonal blocks; otherwise SuperLU picks the
+    order (COLAMD)."""
+    n = a.shape[0]
+    ones = np.ones(n)
+    k, label = csgraph.connected_components(a, directed=True, connection="strong")
+    rows = np.repeat(np.arange(n), np.diff(a.indptr))
+    size = np.bincount(label).max(initial=0)
+    if size <= _SMALL_COMPONENT and np.all(label[rows] >= label[a.indices]):
+        perm = np.argsort(label, kind="stable")
+        inv = np.empty(n, np.int64)
+        inv[perm] = np.arange(n)
+        p = a[perm]
+        p.indices = inv[p.indices].astype(p.indices.dtype)
+        p.has_sorted_indices = False
+        system = (sp.identity(n, format="csr") - p).tocsr()
+        system.sort_indices()
+        cp = c[perm]
+        if k == n:
+            x = spla.spsolve_triangular(system, cp, lower=True)
+            v = spla.spsolve_triangular(system, ones, lower=True)
+            return x[inv], v[inv], "triangular"
+        lu = spla.splu(system.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0)
+        return lu.solve(cp)[inv], lu.solve(ones)[inv], "block-lu"
+    lu = spla.splu((sp.identity(n, format="csc") - a.tocsc()).tocsc())
+    return lu.solve(c), lu.solve(ones), "lu"
+
+
 def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
     """Certified bounds on the fixed point of y = A y + c (the maybe block)."""
     n = a.shape[0]
     if n == 0:
         return np.zeros(0), np.zeros(0), 0, "direct"
-    system = (sp.identity(n, format="csc") - a.tocsc()).tocsc()
     try:
-        lu = spla.splu(system)
-        x, v = lu.solve(c), lu.solve(np.ones(n))
+        x, v, _ = _direct(a, c)
         if clip is not None:
             x = np.clip(x, *clip)
         cert = _certify(a, c, x, v)
-    except RuntimeError:  # singular: cannot happen on a proper maybe block
+    except (RuntimeError, np.linalg.LinAlgError):  # singular: not on a maybe block
         cert = None
     method = "direct"
     if cert is None:
