@@ -19,17 +19,22 @@ def _unsafe(text: str) -> list[str]:
     return [u for u in text.split(",") if u]
 
 
-def _keep_freed_memory() -> None:
-    """Let glibc reuse freed memory instead of returning it to the system: a large
-    model's reading and solving allocate many arrays of 10-100 MB, each of which
-    would otherwise be mapped fresh and zeroed page by page (2 of 11 s at 4M
-    states). One-shot commands only; a no-op where malloc is not glibc's."""
+def _one_shot_memory() -> None:
+    """Memory settings for one-shot commands on large models, whose reading and
+    solving allocate many arrays of 10-100 MB: glibc keeps freed memory for reuse
+    instead of returning it to the system, and NumPy does not ask for huge pages
+    (on the 2-core VM the kernel's compaction for them made each first touch of a
+    fresh array about 4x slower). Both no-ops where not available."""
     import ctypes
     import ctypes.util
 
+    import numpy as np
+
+    hugepage = getattr(np._core.multiarray, "_set_madvise_hugepage", None)
+    if hugepage is not None:  # what NUMPY_MADVISE_HUGEPAGE=0 sets at import
+        hugepage(False)
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
     except (OSError, AttributeError):
         return
     m_trim_threshold, m_mmap_max = -1, -4  # glibc's <malloc.h>
@@ -40,7 +45,7 @@ def _keep_freed_memory() -> None:
 def cmd_check(args) -> int:
     from mjx_standup.verify.check import check_file, storm_agreement
 
-    _keep_freed_memory()
+    _one_shot_memory()
     fc = check_file(
         args.model,
         args.labels,
