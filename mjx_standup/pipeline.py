@@ -250,6 +250,7 @@ def monitor(
     env=None,
     figures: bool = True,
     force: bool = False,
+    verify_batch: bool | None = None,
 ) -> dict:
     """Runtime monitoring (`monitor.loop.monitor`) of `scenarios` on the learned
     `run` into `out`, then the figures and summary (`monitor.report`)."""
@@ -259,7 +260,7 @@ def monitor(
     try:
         result = run_monitor(
             run, out, scenarios, cfg, resume=resume, progress=progress,
-            status=status, env=env, force=force,
+            status=status, env=env, force=force, verify_batch=verify_batch,
         )  # fmt: skip
     except MonitorError as e:
         raise PipelineError(str(e)) from None

@@ -278,3 +278,34 @@ def test_a_sweep_over_settings_is_one_batch_with_the_same_rows(
         }
     with pytest.raises(MonitorError, match="not a value"):
         Scenario("none", params=(("episodes", 3),)).config(cfg)
+
+
+def test_batched_repair_gives_the_rows_of_one_by_one(
+    monitored, sim_env, learned_run, tmp_path
+):
+    """All scenarios of an iteration repaired in one batched program
+    (`verify_batch=True`, the default on a GPU) give the rows, policies and
+    counts of the one-by-one repairs (the default on a CPU, `monitored`)."""
+    out_full, _ = monitored
+    out = str(tmp_path / "batched")
+    monitor(learned_run, out, SCENARIOS, CFG, env=sim_env, verify_batch=True)
+    for sc in SCENARIOS:
+        a = read_csv(os.path.join(out, sc.slug, "iterations.csv"))
+        b = read_csv(os.path.join(out_full, sc.slug, "iterations.csv"))
+        assert len(a) == len(b) == CFG.iterations
+        for ra, rb in zip(a, b):
+            ra.pop("seconds"), rb.pop("seconds")
+            assert ra.keys() == rb.keys()
+            for k in ra:
+                try:
+                    x, y = float(ra[k]), float(rb[k])
+                except ValueError:
+                    assert ra[k] == rb[k], k
+                else:
+                    assert x == pytest.approx(y, rel=1e-9, abs=1e-12), k
+    with (
+        np.load(os.path.join(out, "checkpoint.npz")) as x,
+        np.load(os.path.join(out_full, "checkpoint.npz")) as y,
+    ):
+        for k in x.files:
+            np.testing.assert_allclose(x[k], y[k], rtol=1e-9, atol=1e-12)

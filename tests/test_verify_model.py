@@ -219,3 +219,39 @@ def test_optimal_line_tells_stopped_early_from_at_the_optimum():
     # Total repair leaves σ(10) = 1e-6: 0.01 + 9e-8, at the optimum within 1e-6.
     total = repair(model, w, mode="total")
     assert "is at it" in optimal_line(best.failure, total.after, best.bound)
+
+
+def test_repair_many_gives_what_each_repair_gives_alone():
+    """One batched program over models of different sizes, δ schedules, bounds,
+    modes and tie rules: each result equals `repair` of that model alone."""
+    from mjx_standup.verify.repair import repair_many
+
+    rng = np.random.default_rng(5)
+    models, weights = [], []
+    for n in (40, 25, 60, 33, 40):
+        m, w = random_choice_model(rng, n=n)
+        models.append(m)
+        weights.append(w)
+    models.append(two_action_model()[0])
+    weights.append(two_action_model()[1])
+    options = [
+        {},
+        {"deltas": (0.3, 0.05), "bound": 0.0},
+        {"bound": 0.0, "ties": False},
+        {"mode": "total"},
+        {"deltas": (0.1,), "improve_eps": 1e-3, "bound": 0.0},
+        {"bound": 0.03},
+    ]
+    batch = repair_many(models, weights, options=options)
+    for m, w, o, got in zip(models, weights, options, batch):
+        alone = repair(m, w, **o)
+        assert got.reason == alone.reason and got.sweeps == alone.sweeps, o
+        np.testing.assert_allclose(got.weights, alone.weights, atol=1e-12)
+        np.testing.assert_allclose(got.trace, alone.trace, atol=1e-12)
+        np.testing.assert_allclose(got.values, alone.values, atol=1e-12)
+        assert got.bound_reached == alone.bound_reached
+    reasons = {r.reason for r in batch}
+    assert {"bound", "schedule"} <= reasons  # members stop for different reasons
+    assert len({r.sweeps for r in batch}) > 2
+    with pytest.raises(ValueError, match="unknown repair options"):
+        repair_many(models[:1], weights[:1], options=[{"delta": 0.1}])

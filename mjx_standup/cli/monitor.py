@@ -94,13 +94,13 @@ def _check_fault(name: str) -> None:
     catalogue.resolve(name, top=list(range(catalogue.MAX_TOP)))
 
 
-def _monitor(run, out, scenarios, cfg, resume, force=False) -> dict:
+def _monitor(run, out, scenarios, cfg, resume, force=False, verify_batch=None):
     from mjx_standup import pipeline
 
     ui = _Status(cfg.iterations)
     result = pipeline.monitor(
         run, out, scenarios, cfg, resume=resume, progress=ui.row, status=ui.status,
-        force=force,
+        force=force, verify_batch=verify_batch,
     )  # fmt: skip
     ui.clear()
     return result
@@ -224,7 +224,8 @@ def cmd_sweep(args) -> int:
         file=sys.stderr,
     )
     t0 = time.perf_counter()
-    _monitor(run, out, todo, cfg, args.resume, args.force)
+    batch = {"auto": None, "on": True, "off": False}[args.verify_batch]
+    _monitor(run, out, todo, cfg, args.resume, args.force, batch)
     with open(os.path.join(out, "summary.md")) as f:
         print(f.read())
     print(f"sweep done in {time.perf_counter() - t0:.0f} s; results in {out}")
@@ -365,6 +366,14 @@ def add_commands(sub) -> None:
         "combinations)",
     )
     _protocol_options(s)
+    s.add_argument(
+        "--verify-batch",
+        choices=["auto", "on", "off"],
+        default="auto",
+        dest="verify_batch",
+        help="repair every scenario of an iteration in one batched device program "
+        "(same results; auto: on a GPU, not on a CPU)",
+    )
     s.add_argument("--resume", action="store_true")
     s.add_argument("--force", action="store_true", help="replace earlier results")
     s.set_defaults(func=cmd_sweep)

@@ -59,7 +59,7 @@ from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, build_choice_model
 from mjx_standup.verify.reach import reach_labels
-from mjx_standup.verify.repair import repair
+from mjx_standup.verify.repair import repair, repair_many
 
 
 def readings(model, weights, precision):
@@ -94,6 +94,17 @@ class _State:
     policies: list[np.ndarray]  # σ [S, 730]
     counts: list[M.Counts]
     reasons: list[int]  # Stop values
+
+
+@dataclasses.dataclass
+class _Before:
+    """One scenario's learned model and readings before repair."""
+
+    model: object  # verify.ChoiceModel
+    weights: np.ndarray  # σ on the model's choices
+    readings: dict  # label -> P(F label) at init
+    total: object  # the ReachResult of total
+    started: float  # perf_counter at the check's start
 
 
 @dataclasses.dataclass
@@ -222,42 +233,72 @@ class _Monitor:
 
     # -- one iteration, step by step
 
-    def check_and_repair(self, g: int, it: int, policy: np.ndarray, counts) -> _Checked:
-        """Check σ on the scenario's model, repair it, check the repaired σ."""
+    def check(self, g: int, policy: np.ndarray, counts):
+        """The scenario's learned model, σ on it and its readings before repair."""
         cfg, ts = self.cfgs[g], time.perf_counter()
         model, w = build_choice_model(
             policy, counts.arrays(), self.learned.special, actions=ACTIONS
         )
         before, total = readings(model, w, cfg.precision)
-        schedule = self.schedules[g]
-        rep = repair(
-            model,
-            w,
+        return _Before(model, w, before, total, ts)
+
+    def repair_options(self, g: int) -> dict:
+        cfg, schedule = self.cfgs[g], self.schedules[g]
+        return dict(
             bound=cfg.bound,
             deltas=schedule.deltas,
             improve_eps=cfg.improve_eps,
             mode=schedule.mode.value,
             ties=cfg.repair_ties,
         )
-        after, total_af = readings(model, rep.weights, cfg.precision)
+
+    def finish(self, g: int, it: int, b: _Before, rep) -> _Checked:
+        """Check the repaired σ; the iteration's row and extras."""
+        cfg = self.cfgs[g]
+        after, total_af = readings(b.model, rep.weights, cfg.precision)
         row = Row(
             iteration=it,
-            total=before["total"],
+            total=b.readings["total"],
             total_af=after["total"],
-            **{f"p_{k}": before[k] for k in OUTCOMES},
+            **{f"p_{k}": b.readings[k] for k in OUTCOMES},
             **{f"p_{k}_af": after[k] for k in OUTCOMES},
             bound_reached=bool(after["total"] + total_af.bound <= cfg.bound),
             repair_sweeps=rep.sweeps,
         )
         extra = dict(
             repair_reason=rep.reason,
-            total_bound=total.bound,
+            total_bound=b.total.bound,
             total_af_bound=total_af.bound,
-            states=model.n_states,
-            choices=model.n_choices,
-            check_repair_seconds=time.perf_counter() - ts,
+            states=b.model.n_states,
+            choices=b.model.n_choices,
+            check_repair_seconds=time.perf_counter() - b.started,
         )
-        return _Checked(row, model.dense_policy(rep.weights, ACTIONS.n), extra)
+        return _Checked(row, b.model.dense_policy(rep.weights, ACTIONS.n), extra)
+
+    def check_and_repair(self, g: int, it: int, policy: np.ndarray, counts) -> _Checked:
+        """Check σ on the scenario's model, repair it, check the repaired σ."""
+        b = self.check(g, policy, counts)
+        return self.finish(
+            g, it, b, repair(b.model, b.weights, **self.repair_options(g))
+        )
+
+    def check_and_repair_all(self, it: int, todo, policies, counts, status=None):
+        """`check_and_repair` of every scenario in `todo`: checks one by one, the
+        repairs as one batched device program (`verify.repair_many`), then the
+        checks of the repaired σ."""
+        before = {}
+        for g in todo:
+            if status is not None:
+                status(f"iteration {it + 1}: check {g + 1}/{len(self.scenarios)}")
+            before[g] = self.check(g, policies[g], counts[g])
+        if status is not None:
+            status(f"iteration {it + 1}: repair of {len(todo)} scenarios, batched")
+        reps = repair_many(
+            [before[g].model for g in todo],
+            [before[g].weights for g in todo],
+            options=[self.repair_options(g) for g in todo],
+        )
+        return {g: self.finish(g, it, before[g], r) for g, r in zip(todo, reps)}
 
     def play(self, it: int, policies: list[np.ndarray]) -> L.Episodes:
         """Every scenario's episodes of iteration `it`, one batch."""
@@ -290,13 +331,16 @@ class _Monitor:
         total_its = max(self.iterations)
         t0 = time.perf_counter()
         checked: dict[int, _Checked] = {}
-        for g, sc in enumerate(self.scenarios):
-            if st.reasons[g]:
-                continue
+        todo = [g for g in range(n) if not st.reasons[g]]
+        if self.verify_batch and len(todo) > 1:
+            checked = self.check_and_repair_all(
+                it, todo, st.policies, st.counts, status
+            )
+        for g in todo if not checked else ():
             if status is not None:
                 status(
                     f"iteration {it + 1}/{total_its}: check and repair "
-                    f"{g + 1}/{n} ({sc.fault})"
+                    f"{g + 1}/{n} ({self.scenarios[g].fault})"
                 )
             checked[g] = self.check_and_repair(g, it, st.policies[g], st.counts[g])
         if status is not None:
@@ -363,8 +407,14 @@ def monitor(
     env: StandupEnv | None = None,
     stop_after: int | None = None,
     force: bool = False,
+    verify_batch: bool | None = None,
 ) -> dict:
     """Monitor every scenario on the learned `run`, writing into `out`.
+
+    `verify_batch`: repair all scenarios of an iteration as one batched device
+    program (`verify.repair_many`; same results); None: where JAX runs on an
+    accelerator, since on a CPU the batch costs its slowest member's sweeps for
+    every member.
 
     `progress(iteration, scenario, row, reason)` is called after each scenario's
     row (a `store.Row`), `status(text)` when a phase of an iteration starts.
@@ -375,6 +425,9 @@ def monitor(
     """
     cfg = MonitorConfig() if cfg is None else cfg
     m = _Monitor(run, out, scenarios, cfg, env)
+    m.verify_batch = (
+        jax.default_backend() != "cpu" if verify_batch is None else verify_batch
+    )
     st = m.start(resume, force)
     this_call = 0
     while st.done < max(m.iterations) and any(r == Stop.RUNNING for r in st.reasons):

@@ -28,6 +28,7 @@ evaluations are certified DTMC solves.
 
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -84,11 +85,12 @@ class _Padded:
     c_pad: int
 
 
-def _pad_model(model: ChoiceModel) -> _Padded:
-    n_pad = _bucket(model.n_states + 1)
-    c_pad = _bucket(model.n_choices + 1)
+def _pad_model(model: ChoiceModel, sizes=None) -> _Padded:
+    """The model's arrays padded to bucket sizes (or to `sizes` = (n_pad, c_pad,
+    e_pad), at least as large, for a batch): padding choices sit in the last
+    state, padding entries in the last choice, with probability 0."""
     e = model.entry_choice.size
-    e_pad = _bucket(e)
+    n_pad, c_pad, e_pad = sizes or _sizes(model)
     cs = np.full(c_pad, n_pad - 1, np.int32)
     cs[: model.n_choices] = model.choice_state
     ec = np.full(e_pad, c_pad - 1, np.int32)
@@ -98,13 +100,25 @@ def _pad_model(model: ChoiceModel) -> _Padded:
     return _Padded(*(jnp.asarray(a) for a in (cs, ec, en, ep)), n_pad, c_pad)
 
 
+def _sizes(model: ChoiceModel) -> tuple[int, int, int]:
+    return (
+        _bucket(model.n_states + 1),
+        _bucket(model.n_choices + 1),
+        _bucket(model.entry_choice.size),
+    )
+
+
 def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
     """Certified x for policy weights w, as `reach(method="auto")` does it: a short
     interval iteration from (0, 1), and only where that is not tight enough the
-    warm-started Krylov candidate, its certificate and the refinement."""
+    warm-started Krylov candidate, its certificate and the refinement.
+
+    Written without `lax.cond` so that it batches (`repair_many`): where the
+    short iteration suffices, the Krylov and refinement loops are given zero
+    iterations and their result is not taken."""
     rows, vals = pm.cs[pm.ec], w[pm.ec] * pm.ep
     yesf = yes.astype(x0.dtype)
-    lo, up, _ = refine(
+    lo_q, up_q, _ = refine(
         rows,
         pm.en,
         vals,
@@ -115,21 +129,25 @@ def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
         epsilon,
         QUICK_SWEEPS,
     )
-
-    def krylov(args):
-        lo_q, up_q, _ = args
-        x, v = krylov_candidate(
-            rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, krylov_maxiter
-        )
-        lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
-        lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
-        lo, up, _ = refine(rows, pm.en, vals, maybe, yes, lo, up, epsilon, max_iter)
-        return lo, up, v
-
-    lo, up, v = jax.lax.cond(
-        jnp.max(up - lo) > 2 * epsilon, krylov, lambda a: a, (lo, up, v0)
+    need = jnp.max(up_q - lo_q) > 2 * epsilon
+    x, v = krylov_candidate(
+        rows,
+        pm.en,
+        vals,
+        maybe,
+        yes,
+        x0,
+        v0,
+        1e-13,
+        jnp.where(need, krylov_maxiter, 0),
     )
-    return (lo + up) / 2, up, v
+    lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
+    lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
+    lo, up, _ = refine(
+        rows, pm.en, vals, maybe, yes, lo, up, epsilon, jnp.where(need, max_iter, 0)
+    )
+    lo, up = jnp.where(need, lo, lo_q), jnp.where(need, up, up_q)
+    return (lo + up) / 2, up, jnp.where(need, v, v0)
 
 
 def _repair_step(pm, w, x, delta, repairable, total, ties=True):
@@ -158,18 +176,7 @@ def _repair_step(pm, w, x, delta, repairable, total, ties=True):
     return w_new, jnp.any(can)
 
 
-@partial(
-    jax.jit,
-    static_argnames=(
-        "pm_n",
-        "max_sweeps",
-        "max_iter",
-        "krylov_maxiter",
-        "total",
-        "ties",
-    ),
-)
-def _repair_loop(
+def _repair_core(
     cs,
     ec,
     en,
@@ -271,11 +278,120 @@ def _repair_loop(
     )
 
 
+_STATIC = ("pm_n", "max_sweeps", "max_iter", "krylov_maxiter", "total", "ties")
+_repair_loop = jax.jit(_repair_core, static_argnames=_STATIC)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _repair_batch(*args, **static):
+    """`_repair_core` over a leading scenario axis of every argument: one program
+    whose loop runs until the last scenario stops (the others keep their
+    results)."""
+    return jax.vmap(partial(_repair_core, **static))(*args)
+
+
 def _unsafe_mask(model: ChoiceModel, unsafe) -> np.ndarray:
     names = [u for u in unsafe if u in model.labels]
     if not names:
         raise ValueError(f"the model has none of the unsafe labels {list(unsafe)}")
     return model.mask(names)
+
+
+_JOB_OPTIONS = ("bound", "deltas", "improve_eps", "mode", "unsafe", "epsilon", "ties")
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One repair's host-side inputs (validated), before padding."""
+
+    model: ChoiceModel
+    w0: np.ndarray  # [C]
+    maybe: np.ndarray  # [S] bool
+    yes: np.ndarray  # [S] bool
+    repairable: np.ndarray  # [S] bool
+    deltas: tuple[float, ...]
+    bound: float
+    improve_eps: float
+    epsilon: float
+    total: bool
+    ties: bool
+
+
+def _job(model, weights, *, bound, deltas, improve_eps, mode, unsafe, epsilon, ties):
+    if mode not in ("delta", "total"):
+        raise ValueError(f"unknown repair mode {mode!r} (choose 'delta' or 'total')")
+    if deltas is None:  # each mode's own: the paper's schedule, or total's one δ
+        deltas = PAPER_DELTAS if mode == "delta" else (TOTAL_DELTA,)
+    deltas = tuple(float(d) for d in deltas)
+    if not deltas or any(not 0 < d < 1 for d in deltas):
+        raise ValueError(f"every δ must be in (0, 1), got {deltas}")
+    if not 0 <= bound <= 1:
+        raise ValueError(f"the bound λ must be in [0, 1], got {bound}")
+    w0 = np.asarray(weights, np.float64)
+    target = _unsafe_mask(model, unsafe)
+    no, yes = prob01(model.dtmc(w0).matrix(), target)
+    support = np.bincount(model.choice_state[w0 > 0], minlength=model.n_states)
+    return _Job(
+        model,
+        w0,
+        ~no & ~yes,
+        yes,
+        support >= 2,
+        deltas,
+        float(bound),
+        float(improve_eps),
+        float(epsilon),
+        mode == "total",
+        bool(ties),
+    )
+
+
+def _arguments(job: _Job, sizes, n_deltas: int) -> tuple:
+    """The positional arguments of `_repair_core` for one job, padded."""
+    pm = _pad_model(job.model, sizes)
+    n, n_pad = job.model.n_states, sizes[0]
+
+    def pad_s(a):
+        out = np.zeros(n_pad, bool)
+        out[:n] = a
+        return jnp.asarray(out)
+
+    wp = np.zeros(sizes[1])
+    wp[: job.model.n_choices] = job.w0
+    deltas = np.full(n_deltas, job.deltas[-1])
+    deltas[: len(job.deltas)] = job.deltas
+    return (
+        pm.cs,
+        pm.ec,
+        pm.en,
+        pm.ep,
+        jnp.asarray(wp),
+        pad_s(job.maybe),
+        pad_s(job.yes),
+        pad_s(job.repairable),
+        jnp.int32(job.model.init),
+        jnp.asarray(deltas),
+        jnp.int32(len(job.deltas)),
+        jnp.float64(job.bound),
+        jnp.float64(job.improve_eps),
+        jnp.float64(job.epsilon),
+    )
+
+
+def _result(job: _Job, out, seconds: float) -> RepairResult:
+    w, x, trace, trace_up, trace_d, k, sweeps, reason = map(np.asarray, out)
+    k, n = int(k), job.model.n_states
+    return RepairResult(
+        weights=w[: job.model.n_choices].copy(),
+        trace=trace[: k + 1].copy(),
+        trace_upper=trace_up[: k + 1].copy(),
+        deltas=trace_d[: k + 1].copy(),
+        values=x[:n].copy(),
+        reason=STOP_REASONS[int(reason)],
+        sweeps=int(sweeps),
+        bound_reached=bool(trace_up[k] <= job.bound),
+        seconds=seconds,
+    )
 
 
 def repair(
@@ -301,68 +417,94 @@ def repair(
     is kept well below `improve_eps` so that improvements are not lost in solver
     error.
     """
-    if mode not in ("delta", "total"):
-        raise ValueError(f"unknown repair mode {mode!r} (choose 'delta' or 'total')")
-    if deltas is None:  # each mode's own: the paper's schedule, or total's one δ
-        deltas = PAPER_DELTAS if mode == "delta" else (TOTAL_DELTA,)
-    deltas = tuple(float(d) for d in deltas)
-    if not deltas or any(not 0 < d < 1 for d in deltas):
-        raise ValueError(f"every δ must be in (0, 1), got {deltas}")
-    if not 0 <= bound <= 1:
-        raise ValueError(f"the bound λ must be in [0, 1], got {bound}")
     t0 = time.perf_counter()
-    w0 = np.asarray(weights, np.float64)
-    target = _unsafe_mask(model, unsafe)
-    no, yes = prob01(model.dtmc(w0).matrix(), target)
-    with jax.enable_x64(True):
-        pm = _pad_model(model)
-    n = model.n_states
-
-    def pad_s(a, fill=False):
-        out = np.full(pm.n_pad, fill)
-        out[:n] = a
-        return out
-
-    support = np.bincount(model.choice_state[w0 > 0], minlength=n)
-    repairable = pad_s(support >= 2)
-    wp = np.zeros(pm.c_pad)
-    wp[: model.n_choices] = w0
+    job = _job(
+        model,
+        weights,
+        bound=bound,
+        deltas=deltas,
+        improve_eps=improve_eps,
+        mode=mode,
+        unsafe=unsafe,
+        epsilon=epsilon,
+        ties=ties,
+    )
+    sizes = _sizes(model)
     with jax.enable_x64(True):
         out = _repair_loop(
-            pm.cs,
-            pm.ec,
-            pm.en,
-            pm.ep,
-            jnp.asarray(wp),
-            jnp.asarray(pad_s(~no & ~yes)),
-            jnp.asarray(pad_s(yes)),
-            jnp.asarray(repairable),
-            model.init,
-            jnp.asarray(deltas),
-            len(deltas),
-            bound,
-            improve_eps,
-            epsilon,
-            pm_n=pm.n_pad,
+            *_arguments(job, sizes, len(job.deltas)),
+            pm_n=sizes[0],
             max_sweeps=max_sweeps,
             max_iter=max_iter,
             krylov_maxiter=krylov_maxiter,
-            total=mode == "total",
-            ties=ties,
+            total=job.total,
+            ties=job.ties,
         )
-        w, x, trace, trace_up, trace_d, k, sweeps, reason = map(np.asarray, out)
-    k = int(k)
-    return RepairResult(
-        weights=w[: model.n_choices].copy(),
-        trace=trace[: k + 1].copy(),
-        trace_upper=trace_up[: k + 1].copy(),
-        deltas=trace_d[: k + 1].copy(),
-        values=x[:n].copy(),
-        reason=STOP_REASONS[int(reason)],
-        sweeps=int(sweeps),
-        bound_reached=bool(trace_up[k] <= bound),
-        seconds=time.perf_counter() - t0,
-    )
+        return _result(job, out, time.perf_counter() - t0)
+
+
+def repair_many(
+    models,
+    weights,
+    *,
+    options=None,
+    max_sweeps: int = 1000,
+    max_iter: int = 100_000,
+    krylov_maxiter: int = 2000,
+) -> list[RepairResult]:
+    """`repair` of several models in one device program per (mode, ties) pair:
+    the models are padded to common sizes and the repair loop runs over a leading
+    scenario axis (`jax.vmap`), each model stopping by its own rule; the results
+    are those `repair` gives each model alone (tested). `options` is one dict of
+    `repair`'s keyword arguments per model (bound, deltas, improve_eps, mode,
+    unsafe, epsilon, ties). Every result's `seconds` is its batch's.
+
+    Worth it where the device has room to spare (a GPU): the batch costs its
+    slowest member's sweeps on its largest member's sizes.
+    """
+    models = list(models)
+    weights = list(weights)
+    options = list(options) if options is not None else [{}] * len(models)
+    if not len(models) == len(weights) == len(options):
+        raise ValueError("need one weights array and one options dict per model")
+    defaults = {
+        k: p.default
+        for k, p in inspect.signature(repair).parameters.items()
+        if k in _JOB_OPTIONS
+    }
+    for o in options:
+        if set(o) - set(_JOB_OPTIONS):
+            raise ValueError(
+                f"unknown repair options {sorted(set(o) - set(_JOB_OPTIONS))}"
+            )
+    jobs = [
+        _job(m, w, **{**defaults, **o}) for m, w, o in zip(models, weights, options)
+    ]
+    results: list[RepairResult | None] = [None] * len(jobs)
+    groups: dict[tuple[bool, bool], list[int]] = {}
+    for i, job in enumerate(jobs):
+        groups.setdefault((job.total, job.ties), []).append(i)
+    for (total, ties), members in groups.items():
+        t0 = time.perf_counter()
+        sizes = tuple(max(_sizes(jobs[i].model)[k] for i in members) for k in range(3))
+        n_deltas = max(len(jobs[i].deltas) for i in members)
+        with jax.enable_x64(True):
+            args = [_arguments(jobs[i], sizes, n_deltas) for i in members]
+            stacked = [jnp.stack(a) for a in zip(*args)]
+            out = _repair_batch(
+                *stacked,
+                pm_n=sizes[0],
+                max_sweeps=max_sweeps,
+                max_iter=max_iter,
+                krylov_maxiter=krylov_maxiter,
+                total=total,
+                ties=ties,
+            )
+            out = [np.asarray(o) for o in out]
+        seconds = time.perf_counter() - t0
+        for j, i in enumerate(members):
+            results[i] = _result(jobs[i], [o[j] for o in out], seconds)
+    return results
 
 
 @dataclass(frozen=True)
