@@ -52,16 +52,17 @@ def device_solve_time(dtmc, target, repeat):
     no, yes = R.prob01(dtmc.matrix(), target)
     op = R.PaddedOperator.from_dtmc(dtmc)
     with jax.enable_x64(True):
-        maybe = jnp.asarray(op.pad(~no & ~yes, False)[None])
-        yes_d = jnp.asarray(op.pad(yes, False)[None])
-        x0 = jnp.zeros((1, op.n_pad))
-        v0 = jnp.ones((1, op.n_pad))
-        args = (op.rows, op.cols, op.vals, maybe, yes_d)
+        # One model, one problem: the [model, problem, state] layout of reach.
+        maybe = jnp.asarray(op.pad(~no & ~yes, False)[None, None])
+        yes_d = jnp.asarray(op.pad(yes, False)[None, None])
+        x0 = jnp.zeros((1, 1, op.n_pad))
+        v0 = jnp.ones((1, 1, op.n_pad))
+        args = (op.rows[None], op.cols[None], op.vals[None], maybe, yes_d)
 
         def run():
-            x, v = R._krylov_many(*args, x0, v0, 1e-13, 2000)
-            lo, up, ok = R._certify_many(*args, x, v)
-            lo, up, k = R._refine_many(*args, lo, up, 1e-6, 100_000)
+            x, v = R._krylov_grid(*args, x0, v0, 1e-13, 2000)
+            lo, up, ok = R._certify_grid(*args, x, v)
+            lo, up, k = R._refine_grid(*args, lo, up, 1e-6, 100_000)
             return up.block_until_ready()
 
         run()

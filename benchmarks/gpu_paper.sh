@@ -13,6 +13,8 @@
 #   bash benchmarks/gpu_paper.sh stream  # the paper pipe on MuJoCo C (host cores) and
 #                                    # on MJX streamed; one learning batch
 #                                    # streamed and in lockstep (same seeds)
+#   bash benchmarks/gpu_paper.sh verify  # the sweep's repairs one by one and batched,
+#                                    # paper size (issue 12, item 4)
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -133,6 +135,14 @@ stream1)
   stage learn_stream 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
     --checkpoint-every 1 --out runs/gpu/learn --json
   ;;
+verify)
+  # Issue 12, item 4: the sweep's repairs one by one and as one batched program,
+  # at paper size (54,268 states), 9 scenarios, then 27 if time is left.
+  stage repair9 $((LIMIT / 2)) python3 -m benchmarks.bench_repair_many \
+    --states 54268 --scenarios 9 --one-by-one 2 --out runs/gpu/repair_many_9.json
+  stage repair27 $((LIMIT / 2)) python3 -m benchmarks.bench_repair_many \
+    --states 54268 --scenarios 27 --one-by-one 0 --out runs/gpu/repair_many_27.json
+  ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
@@ -157,7 +167,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream or stream1)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1 or verify)"
   exit 2
   ;;
 esac

@@ -164,6 +164,37 @@ def test_batched_targets_match_one_at_a_time():
         assert np.max(np.abs(alone.values - r.values)) <= alone.bound + r.bound
 
 
+def test_many_models_in_one_batch_match_each_alone():
+    """DTMCs of different sizes, one needing the Krylov path, one SuperLU (a
+    gambler's ruin of 2000), the rest interval iteration, solved as one batch:
+    each result is certified and contains the exact answer, as alone."""
+    from mjx_standup.verify.reach import reach_many
+
+    rng = np.random.default_rng(11)
+    models, targets = [], []
+    for _ in range(4):
+        m, _ = random_dtmc(rng)
+        models.append(m)
+        targets.append(rng.random((2, m.n_states)) < 0.3)
+    slow = gamblers_ruin(2000)
+    models.append(slow)
+    targets.append(np.stack([slow.mask("win"), slow.mask("win")]))
+    together = reach_many(models, targets)
+    methods = set()
+    for m, ts, rs in zip(models, targets, together):
+        alone = reach(m, ts)
+        for t, r, a in zip(ts, rs, alone):
+            x = exact_reach(m, t)
+            assert r.certified and r.values.shape == (m.n_states,)
+            assert np.all(r.lower <= x + 1e-9) and np.all(x <= r.upper + 1e-9)
+            assert np.max(np.abs(a.values - r.values)) <= a.bound + r.bound
+            assert r.method == a.method
+            methods.add(r.method)
+    assert {"interval", "direct"} <= methods
+    with pytest.raises(ValueError, match="same number of target masks"):
+        reach_many(models[:2], [targets[0], targets[1][:1]])
+
+
 def test_bad_arguments_are_clear():
     m = gamblers_ruin(4)
     with pytest.raises(ValueError, match="unknown method"):

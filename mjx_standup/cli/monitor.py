@@ -371,8 +371,8 @@ def add_commands(sub) -> None:
         choices=["auto", "on", "off"],
         default="auto",
         dest="verify_batch",
-        help="repair every scenario of an iteration in one batched device program "
-        "(same results; auto: on a GPU, not on a CPU)",
+        help="check and repair every scenario of an iteration in batched device "
+        "programs (same results; auto: on a GPU, not on a CPU)",
     )
     s.add_argument("--resume", action="store_true")
     s.add_argument("--force", action="store_true", help="replace earlier results")

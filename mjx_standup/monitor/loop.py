@@ -7,7 +7,8 @@ Every iteration, for each scenario still running (`monitor.config.Scenario`):
    P(F collided), P(F far) and `total` = P(F fallen | collided | far), read at the
    initial state;
 2. repair σ (`verify.repair`; the reference monitor's "total" repair by default,
-   or a δ schedule) and check again (`total_af`, the `_af` readings);
+   or a δ schedule) and check again (`total_af`, the `_af` readings); on a GPU
+   steps 1-2 of all scenarios run as batched device programs (`verify_batch`);
 3. then all scenarios' episodes run as one batch in one compiled program (the
    fault and perturbations are per-robot data, σ a [G, S, 730] table indexed by
    scenario), each robot sampling its actions from its scenario's repaired σ;
@@ -58,7 +59,7 @@ from mjx_standup.monitor.store import OUTCOMES, Row, ScenarioFiles
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, build_choice_model
-from mjx_standup.verify.reach import reach_labels
+from mjx_standup.verify.reach import reach_labels, reach_labels_many
 from mjx_standup.verify.repair import repair, repair_many
 
 
@@ -71,6 +72,23 @@ def readings(model, weights, precision):
         epsilon=precision,
     )
     return {k: float(v.at(model.init)) for k, v in res.items()}, res["total"]
+
+
+def readings_many(models, weights, precisions):
+    """`readings` of several models, as batched programs (one per precision)."""
+    out = [None] * len(models)
+    for p in sorted(set(precisions)):
+        which = [i for i, q in enumerate(precisions) if q == p]
+        res = reach_labels_many(
+            [models[i].dtmc(weights[i]) for i in which],
+            labels=OUTCOMES,
+            unsafe=UNSAFE_LABELS,
+            epsilon=p,
+        )
+        for i, r in zip(which, res):
+            m = models[i]
+            out[i] = ({k: float(v.at(m.init)) for k, v in r.items()}, r["total"])
+    return out
 
 
 def _capacity(n_rows: int, extra: int) -> int:
@@ -252,10 +270,13 @@ class _Monitor:
             ties=cfg.repair_ties,
         )
 
-    def finish(self, g: int, it: int, b: _Before, rep) -> _Checked:
-        """Check the repaired σ; the iteration's row and extras."""
+    def finish(self, g: int, it: int, b: _Before, rep, after=None) -> _Checked:
+        """Check the repaired σ (unless `after` holds its readings); the
+        iteration's row and extras."""
         cfg = self.cfgs[g]
-        after, total_af = readings(b.model, rep.weights, cfg.precision)
+        if after is None:
+            after = readings(b.model, rep.weights, cfg.precision)
+        after, total_af = after
         row = Row(
             iteration=it,
             total=b.readings["total"],
@@ -283,22 +304,33 @@ class _Monitor:
         )
 
     def check_and_repair_all(self, it: int, todo, policies, counts, status=None):
-        """`check_and_repair` of every scenario in `todo`: checks one by one, the
-        repairs as one batched device program (`verify.repair_many`), then the
-        checks of the repaired σ."""
-        before = {}
-        for g in todo:
-            if status is not None:
-                status(f"iteration {it + 1}: check {g + 1}/{len(self.scenarios)}")
-            before[g] = self.check(g, policies[g], counts[g])
+        """`check_and_repair` of every scenario in `todo` as batched device
+        programs: the readings of all learned models (`verify.reach_labels_many`),
+        their repairs (`verify.repair_many`), the readings of the repaired σ."""
         if status is not None:
-            status(f"iteration {it + 1}: repair of {len(todo)} scenarios, batched")
+            status(
+                f"iteration {it + 1}: check and repair {len(todo)} scenarios, batched"
+            )
+        ts = time.perf_counter()
+        built = [
+            build_choice_model(
+                policies[g], counts[g].arrays(), self.learned.special, actions=ACTIONS
+            )
+            for g in todo
+        ]
+        models, weights = [b[0] for b in built], [b[1] for b in built]
+        precisions = [self.cfgs[g].precision for g in todo]
+        before = readings_many(models, weights, precisions)
         reps = repair_many(
-            [before[g].model for g in todo],
-            [before[g].weights for g in todo],
-            options=[self.repair_options(g) for g in todo],
+            models, weights, options=[self.repair_options(g) for g in todo]
         )
-        return {g: self.finish(g, it, before[g], r) for g, r in zip(todo, reps)}
+        after = readings_many(models, [r.weights for r in reps], precisions)
+        return {
+            g: self.finish(
+                g, it, _Before(models[j], weights[j], *before[j], ts), reps[j], after[j]
+            )
+            for j, g in enumerate(todo)
+        }
 
     def play(self, it: int, policies: list[np.ndarray]) -> L.Episodes:
         """Every scenario's episodes of iteration `it`, one batch."""
@@ -411,10 +443,10 @@ def monitor(
 ) -> dict:
     """Monitor every scenario on the learned `run`, writing into `out`.
 
-    `verify_batch`: repair all scenarios of an iteration as one batched device
-    program (`verify.repair_many`; same results); None: where JAX runs on an
-    accelerator, since on a CPU the batch costs its slowest member's sweeps for
-    every member.
+    `verify_batch`: check and repair all scenarios of an iteration as batched
+    device programs (`verify.reach_labels_many`, `verify.repair_many`; same
+    results); None: where JAX runs on an accelerator, since on a CPU a batch costs
+    its slowest member's iterations for every member.
 
     `progress(iteration, scenario, row, reason)` is called after each scenario's
     row (a `store.Row`), `status(text)` when a phase of an iteration starts.

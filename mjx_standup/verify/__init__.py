@@ -3,7 +3,8 @@
 - `dtmc`: DTMCs and the learned choice model; `explicit`: Storm/PRISM files;
 - `graph`, `host`: graph precomputation and certified solves on the host (no JAX),
   `pctl`: properties, `check`: model files (what `mjx-standup check` runs);
-- `reach`: the jitted certified solver, `repair`: greedy repair as one jitted loop;
+- `reach`: the jitted certified solver, `repair`: greedy repair as one jitted loop
+  (both also for many models in one batched program: `reach_many`, `repair_many`);
 - `storm`: the cross-check against stormpy.
 
 Names are imported on first use, so that a one-shot check on the host never
@@ -26,9 +27,12 @@ _WHERE = {
     "ReachResult": "host",
     "reach": "reach",
     "reach_labels": "reach",
+    "reach_labels_many": "reach",
+    "reach_many": "reach",
     "RepairResult": "repair",
     "optimal_bound": "repair",
     "repair": "repair",
+    "repair_many": "repair",
 }
 
 __all__ = sorted(_WHERE)

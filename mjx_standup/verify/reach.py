@@ -37,7 +37,15 @@ from mjx_standup.verify.dtmc import UNSAFE_LABELS, Dtmc
 from mjx_standup.verify.graph import prob01
 from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
 
-__all__ = ["DEFAULT_EPSILON", "ReachResult", "prob01", "reach", "reach_labels"]
+__all__ = [
+    "DEFAULT_EPSILON",
+    "ReachResult",
+    "prob01",
+    "reach",
+    "reach_labels",
+    "reach_labels_many",
+    "reach_many",
+]
 METHODS = ("auto", "krylov", "direct", "interval")
 QUICK_SWEEPS = 256  # interval-iteration sweeps "auto" tries before a Krylov solve
 
@@ -151,14 +159,21 @@ def refine(rows, cols, vals, maybe, yes, lo, u, epsilon, max_iter):
     return jax.lax.while_loop(cond, body, (lo, u, jnp.int32(0)))
 
 
-_krylov_many = jax.jit(
-    jax.vmap(krylov_candidate, in_axes=(None, None, None, 0, 0, 0, 0, None, None)),
+def _grid(f, shared: int, rest):
+    """f batched over problems (leading axis of the arguments after the `shared`
+    operator arrays, `rest` giving their in_axes), then over models (every
+    array argument's leading axis): [G, K, ...]."""
+    inner = jax.vmap(f, in_axes=(None,) * shared + rest)
+    return jax.vmap(inner, in_axes=(0,) * shared + tuple(
+        None if a is None else 0 for a in rest))  # fmt: skip
+
+
+_krylov_grid = jax.jit(
+    _grid(krylov_candidate, 3, (0, 0, 0, 0, None, None)),
     static_argnames=("maxiter",),
 )
-_certify_many = jax.jit(jax.vmap(certify, in_axes=(None, None, None, 0, 0, 0, 0)))
-_refine_many = jax.jit(
-    jax.vmap(refine, in_axes=(None, None, None, 0, 0, 0, 0, None, None))
-)
+_certify_grid = jax.jit(_grid(certify, 3, (0, 0, 0, 0)))
+_refine_grid = jax.jit(_grid(refine, 3, (0, 0, 0, 0, None, None)))
 
 
 # ------------------------------------------------------------------- public
@@ -174,10 +189,16 @@ class PaddedOperator:
     n: int  # real number of states
     n_pad: int
 
+    @staticmethod
+    def sizes(dtmc: Dtmc) -> tuple[int, int]:
+        return _bucket(dtmc.n_states + 1), _bucket(dtmc.n_transitions)
+
     @classmethod
-    def from_dtmc(cls, dtmc: Dtmc) -> PaddedOperator:
+    def from_dtmc(cls, dtmc: Dtmc, sizes=None) -> PaddedOperator:
+        """The operator padded to its bucket sizes, or to `sizes` = (n_pad,
+        e_pad), at least as large (a batch of models)."""
         n, e = dtmc.n_states, dtmc.n_transitions
-        n_pad, e_pad = _bucket(n + 1), _bucket(e)
+        n_pad, e_pad = sizes or cls.sizes(dtmc)
         rows = np.full(e_pad, n_pad - 1, np.int32)
         cols = np.full(e_pad, n_pad - 1, np.int32)
         vals = np.zeros(e_pad)
@@ -225,6 +246,28 @@ def reach(
     candidate, and SuperLU for any problem Krylov fails to certify),
     "krylov", "direct" or "interval" (interval iteration from 0 and 1 only).
     """
+    return reach_many(
+        [dtmc],
+        [targets],
+        epsilon=epsilon,
+        method=method,
+        max_iter=max_iter,
+        krylov_maxiter=krylov_maxiter,
+    )[0]
+
+
+def reach_many(
+    dtmcs,
+    targets,
+    *,
+    epsilon: float = DEFAULT_EPSILON,
+    method: str = "auto",
+    max_iter: int = 1_000_000,
+    krylov_maxiter: int = 2000,
+) -> list[list[ReachResult]]:
+    """`reach` of several DTMCs, each with as many target masks, in one batched
+    program per stage: the operators padded to common sizes, the problems laid
+    out [model, target, state]. Results as `reach` gives each DTMC alone."""
     if method not in METHODS:
         raise ValueError(
             f"unknown method {method!r} (choose from {', '.join(METHODS)})"
@@ -232,20 +275,36 @@ def reach(
     if not (0 < epsilon < 1):
         raise ValueError(f"epsilon must be in (0, 1), got {epsilon}")
     t0 = time.perf_counter()
-    tmask = np.atleast_2d(np.asarray(targets, bool))
-    matrix = dtmc.matrix()
-    op = PaddedOperator.from_dtmc(dtmc)
-    sets = [prob01(matrix, t) for t in tmask]
-    maybe = np.stack([op.pad(~no & ~yes, False) for no, yes in sets])
-    yes = np.stack([op.pad(yes, False) for _, yes in sets])
-    k = len(sets)
-    args = (op.rows, op.cols, op.vals)
-    used = [method] * k
+    dtmcs = list(dtmcs)
+    tmasks = [np.atleast_2d(np.asarray(t, bool)) for t in targets]
+    if len(tmasks) != len(dtmcs) or len({t.shape[0] for t in tmasks}) > 1:
+        raise ValueError("need the same number of target masks for every DTMC")
+    g_n, k = len(dtmcs), tmasks[0].shape[0]
+    matrices = [d.matrix() for d in dtmcs]
+    sizes = tuple(max(PaddedOperator.sizes(d)[j] for d in dtmcs) for j in range(2))
+    ops = [PaddedOperator.from_dtmc(d, sizes) for d in dtmcs]
+    n_pad = sizes[0]
+    sets = [[prob01(m, t) for t in tm] for m, tm in zip(matrices, tmasks)]
+    maybe = np.stack(
+        [[op.pad(~no & ~yes, False) for no, yes in s] for op, s in zip(ops, sets)]
+    )
+    yes = np.stack([[op.pad(y, False) for _, y in s] for op, s in zip(ops, sets)])
+    used = [[method] * k for _ in range(g_n)]
+
+    def direct(g, i):
+        no_i, yes_i = sets[g][i]
+        xd, vd = _direct_candidate(matrices[g], ~no_i & ~yes_i, yes_i)
+        n = ops[g].n
+        x[g, i, :n], v[g, i, :n] = xd, vd
+
     with jax.enable_x64(True):
-        x = np.zeros((k, op.n_pad))
-        v = np.ones((k, op.n_pad))
-        iters = np.zeros(k, np.int64)
-        todo = np.ones(k, bool)
+        args = tuple(
+            jnp.stack([getattr(op, f) for op in ops]) for f in ("rows", "cols", "vals")
+        )
+        x = np.zeros((g_n, k, n_pad))
+        v = np.ones((g_n, k, n_pad))
+        iters = np.zeros((g_n, k), np.int64)
+        todo = np.ones((g_n, k), bool)
         if method == "auto":
             # A short interval iteration first: on chains that mix fast (or whose
             # slowness is self-loops, which the Jacobi form removes) it is done
@@ -254,69 +313,68 @@ def reach(
             trivial_up = np.where(maybe, 1.0, trivial_lo)
             lo_q, up_q, k_q = map(
                 np.array,
-                _refine_many(
+                _refine_grid(
                     *args, maybe, yes, trivial_lo, trivial_up, epsilon, QUICK_SWEEPS
                 ),
             )
             iters = iters + k_q
-            todo = (up_q - lo_q).max(axis=1) > 2 * epsilon
-            used = ["krylov" if t else "interval" for t in todo]
+            todo = (up_q - lo_q).max(axis=2) > 2 * epsilon
+            used = [["krylov" if t else "interval" for t in row] for row in todo]
         if method == "krylov" or (method == "auto" and todo.any()):
-            xk, vk = _krylov_many(*args, maybe, yes, x, v, 1e-13, krylov_maxiter)
+            xk, vk = _krylov_grid(*args, maybe, yes, x, v, 1e-13, krylov_maxiter)
             x, v = np.array(xk), np.array(vk)
-            used = ["krylov" if t else u for t, u in zip(todo, used)]
+            used = [
+                ["krylov" if t else u for t, u in zip(trow, urow)]
+                for trow, urow in zip(todo, used)
+            ]
         elif method == "direct":
-            for i, (no_i, yes_i) in enumerate(sets):
-                x[i, : op.n], v[i, : op.n] = _direct_candidate(
-                    matrix, ~no_i & ~yes_i, yes_i
-                )
+            for g in range(g_n):
+                for i in range(k):
+                    direct(g, i)
         else:
             x[:] = np.nan  # no candidate: interval iteration from (0, 1)
-        lo, up, ok = map(np.array, _certify_many(*args, maybe, yes, x, v))
+        lo, up, ok = map(np.array, _certify_grid(*args, maybe, yes, x, v))
         if method == "auto":
             # Both pairs are sound bounds, so their intersection is too.
             lo, up = np.maximum(lo, lo_q), np.minimum(up, up_q)
             ok = ok | ~todo
-        gap = (up - lo).max(axis=1)
+        gap = (up - lo).max(axis=2)
         if method == "auto" and (gap > 2 * epsilon).any():
             # Where the Krylov candidate is not tight enough, try SuperLU.
-            bad = np.flatnonzero(gap > 2 * epsilon)
-            for i in bad:
-                no_i, yes_i = sets[i]
-                x[i, : op.n], v[i, : op.n] = _direct_candidate(
-                    matrix, ~no_i & ~yes_i, yes_i
-                )
-            lo2, up2, ok2 = map(
-                np.array, _certify_many(*args, maybe[bad], yes[bad], x[bad], v[bad])
-            )
-            better = (up2 - lo2).max(axis=1) < gap[bad]
-            for j, i in enumerate(bad):
-                if better[j]:
-                    lo[i], up[i], ok[i], used[i] = lo2[j], up2[j], ok2[j], "direct"
-        for i in range(k):
-            if not ok[i]:
-                used[i] = "interval"
+            bad = np.argwhere(gap > 2 * epsilon)
+            for g, i in bad:
+                direct(g, i)
+            lo2, up2, ok2 = map(np.array, _certify_grid(*args, maybe, yes, x, v))
+            for g, i in bad:
+                if (up2[g, i] - lo2[g, i]).max() < gap[g, i]:
+                    lo[g, i], up[g, i], ok[g, i] = lo2[g, i], up2[g, i], ok2[g, i]
+                    used[g][i] = "direct"
+        for g, i in np.argwhere(~ok):
+            used[g][i] = "interval"
         lo, up, sweeps = map(
-            np.array, _refine_many(*args, maybe, yes, lo, up, epsilon, max_iter)
+            np.array, _refine_grid(*args, maybe, yes, lo, up, epsilon, max_iter)
         )
         iters = iters + sweeps
     seconds = time.perf_counter() - t0
     out = []
-    for i in range(k):
-        lower, upper = lo[i, : op.n], up[i, : op.n]
-        bound = float(np.max(upper - lower) / 2) if op.n else 0.0
-        out.append(
-            ReachResult(
-                values=(lower + upper) / 2,
-                lower=lower,
-                upper=upper,
-                bound=bound,
-                certified=bound <= epsilon,
-                iterations=int(iters[i]),
-                method=used[i],
-                seconds=seconds,
+    for g, op in enumerate(ops):
+        row = []
+        for i in range(k):
+            lower, upper = lo[g, i, : op.n], up[g, i, : op.n]
+            bound = float(np.max(upper - lower) / 2) if op.n else 0.0
+            row.append(
+                ReachResult(
+                    values=(lower + upper) / 2,
+                    lower=lower,
+                    upper=upper,
+                    bound=bound,
+                    certified=bound <= epsilon,
+                    iterations=int(iters[g, i]),
+                    method=used[g][i],
+                    seconds=seconds,
+                )
             )
-        )
+        out.append(row)
     return out
 
 
@@ -329,13 +387,35 @@ def reach_labels(
     method: str = "auto",
 ) -> dict[str, ReachResult]:
     """The paper's readings: P(F label) for each label and `total` over `unsafe`."""
-    if labels is None:
-        labels = [k for k in dtmc.labels if k != "init"]
-    names = list(labels)
-    masks = [dtmc.mask(name) for name in names]
-    unsafe = [u for u in unsafe if u in dtmc.labels]
-    if unsafe:
-        names.append("total")
-        masks.append(dtmc.mask(unsafe))
-    results = reach(dtmc, np.stack(masks), epsilon=epsilon, method=method)
-    return dict(zip(names, results))
+    return reach_labels_many(
+        [dtmc], labels, unsafe=unsafe, epsilon=epsilon, method=method
+    )[0]
+
+
+def reach_labels_many(
+    dtmcs,
+    labels=None,
+    *,
+    unsafe=UNSAFE_LABELS,
+    epsilon: float = DEFAULT_EPSILON,
+    method: str = "auto",
+) -> list[dict[str, ReachResult]]:
+    """`reach_labels` of several DTMCs, as one batch (`reach_many`) where they
+    carry the same labels, else one by one."""
+    dtmcs = list(dtmcs)
+    jobs = []
+    for d in dtmcs:
+        names = list(labels) if labels is not None else [
+            k for k in d.labels if k != "init"]  # fmt: skip
+        masks = [d.mask(name) for name in names]
+        present = [u for u in unsafe if u in d.labels]
+        if present:
+            names.append("total")
+            masks.append(d.mask(present))
+        jobs.append((names, np.stack(masks)))
+    kw = dict(epsilon=epsilon, method=method)
+    if len({tuple(n) for n, _ in jobs}) <= 1:
+        results = reach_many(dtmcs, [m for _, m in jobs], **kw)
+    else:
+        results = [reach(d, m, **kw) for d, (_, m) in zip(dtmcs, jobs)]
+    return [dict(zip(n, r)) for (n, _), r in zip(jobs, results)]
