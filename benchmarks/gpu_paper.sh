@@ -137,9 +137,10 @@ stream1)
   ;;
 verify)
   # Issue 12, item 4: the sweep's repairs one by one and as one batched program,
-  # at paper size (54,268 states), 9 scenarios, then 27 if time is left.
-  stage repair9 $((LIMIT / 2)) python3 -m benchmarks.bench_repair_many \
-    --states 54268 --scenarios 9 --one-by-one 2 --out runs/gpu/repair_many_9.json
+  # at paper size (54,268 states), 9 scenarios (one of them also alone), then 27
+  # if time is left.
+  stage repair9 $((LIMIT * 2 / 3)) python3 -m benchmarks.bench_repair_many \
+    --states 54268 --scenarios 9 --one-by-one 1 --out runs/gpu/repair_many_9.json
   stage repair27 $((LIMIT / 2)) python3 -m benchmarks.bench_repair_many \
     --states 54268 --scenarios 27 --one-by-one 0 --out runs/gpu/repair_many_27.json
   ;;
