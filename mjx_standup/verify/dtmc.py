@@ -273,6 +273,13 @@ def tried_from_counts(counts, shape) -> np.ndarray:
     return out
 
 
+def _runs(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(start of each run of equal values, run index of each element) of a
+    sorted array: np.unique's return_index and return_inverse, without sorting."""
+    first = np.concatenate([[True], key[1:] != key[:-1]]) if key.size else key > 0
+    return np.flatnonzero(first), np.cumsum(first) - 1
+
+
 def transition_estimates(s, a, s_next, n, far: int, n_actions: int):
     """P(s' | s, a) from counts with the reference's unknown-mass pseudo-counts.
 
@@ -284,16 +291,14 @@ def transition_estimates(s, a, s_next, n, far: int, n_actions: int):
     keep = n > 0
     s, a, s_next, n = s[keep], a[keep], s_next[keep], n[keep]
     key = (s * n_actions + a) * (s_next.max(initial=0) + 1) + s_next
-    order = np.argsort(key, kind="stable")
-    s, a, s_next, n, key = s[order], a[order], s_next[order], n[order], key[order]
+    if np.any(key[1:] < key[:-1]):  # learn/'s counts table comes sorted
+        order = np.argsort(key, kind="stable")
+        s, a, s_next, n, key = s[order], a[order], s_next[order], n[order], key[order]
     # Sum duplicate (s, a, s') rows, then group by (s, a).
-    uniq, start = np.unique(key, return_index=True)
+    start, _ = _runs(key)
     n = np.add.reduceat(n, start) if n.size else n
     s, a, s_next = s[start], a[start], s_next[start]
-    pair_key = s * n_actions + a
-    pair_uniq, pair_start, entry_pair = np.unique(
-        pair_key, return_index=True, return_inverse=True
-    )
+    pair_start, entry_pair = _runs(s * n_actions + a)
     total = np.bincount(entry_pair, weights=n)
     distinct = np.bincount(entry_pair)
     unknown = np.floor(100.0 * np.exp(-total * distinct / 50.0))
@@ -301,7 +306,7 @@ def transition_estimates(s, a, s_next, n, far: int, n_actions: int):
     prob = n / denom[entry_pair]
     pair_s, pair_a = s[pair_start], a[pair_start]
     # The far pseudo-count entry (merged into an observed far successor if any).
-    pairs = np.arange(pair_uniq.size)
+    pairs = np.arange(pair_start.size)
     e_pair = np.concatenate([entry_pair, pairs])
     e_next = np.concatenate([s_next, np.full(pairs.size, far)])
     e_prob = np.concatenate([prob, unknown / denom])
@@ -342,7 +347,8 @@ def build_choice_model(
     keys = [sup_s.astype(np.int64) * A + sup_a]
     if extra_actions:
         keys.append(pair_s * A + pair_a)
-    key = np.unique(np.concatenate(keys))
+    # σ's support from np.nonzero is sorted and unique already.
+    key = keys[0] if len(keys) == 1 else np.unique(np.concatenate(keys))
     cs, ca = key // A, key % A
     keep = ~np.isin(cs, list(terminal))
     cs, ca, key = cs[keep], ca[keep], key[keep]
@@ -375,11 +381,12 @@ def build_choice_model(
     e_next = np.concatenate(e_next)
     e_prob = np.concatenate(e_prob)
     # Sort choices by state, entries by choice.
-    corder = np.lexsort((ca, cs))
+    # lexsort of (state, action) and (choice, successor) as one int64 key each.
+    corder = np.argsort(cs.astype(np.int64) * A + ca, kind="stable")
     rank = np.empty_like(corder)
     rank[corder] = np.arange(corder.size)
     e_choice = rank[e_choice]
-    eorder = np.lexsort((e_next, e_choice))
+    eorder = np.argsort(e_choice.astype(np.int64) * n_states + e_next, kind="stable")
     cs, ca = cs[corder], ca[corder]
     weights = np.where(np.isin(cs, term), 1.0, policy[cs, ca])
     model = ChoiceModel(
