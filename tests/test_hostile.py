@@ -241,6 +241,12 @@ CASES = [
     ("tau-negative", nothing, REPAIR + ["--tau", "-5"], ["--tau"]),
     ("tau-nan", nothing, REPAIR + ["--tau", "nan"], ["--tau"]),
     ("seeds-zero", nothing, ["sweep", "--out", RUN, "--seeds", "0"], ["--seeds"]),
+    (
+        "verify-batch-bogus",
+        nothing,
+        ["sweep", "--out", RUN, "--verify-batch", "maybe"],
+        ["--verify-batch"],
+    ),
     ("actions-empty", nothing, ["scripted", "--actions", ""], ["--actions"]),
     (
         "binary-policy",
