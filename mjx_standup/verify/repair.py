@@ -108,14 +108,15 @@ def _sizes(model: ChoiceModel) -> tuple[int, int, int]:
     )
 
 
-def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
+def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter, batched):
     """Certified x for policy weights w, as `reach(method="auto")` does it: a short
     interval iteration from (0, 1), and only where that is not tight enough the
     warm-started Krylov candidate, its certificate and the refinement.
 
-    Written without `lax.cond` so that it batches (`repair_many`): where the
-    short iteration suffices, the Krylov and refinement loops are given zero
-    iterations and their result is not taken."""
+    `batched` (static; `repair_many`, under vmap, where a `lax.cond` would run
+    both branches in full): no cond, the Krylov and refinement loops are given
+    zero iterations where the short iteration suffices and their result is not
+    taken. Alone, the cond skips them (and their setup) entirely."""
     rows, vals = pm.cs[pm.ec], w[pm.ec] * pm.ep
     yesf = yes.astype(x0.dtype)
     lo_q, up_q, _ = refine(
@@ -130,24 +131,29 @@ def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter):
         QUICK_SWEEPS,
     )
     need = jnp.max(up_q - lo_q) > 2 * epsilon
-    x, v = krylov_candidate(
-        rows,
-        pm.en,
-        vals,
-        maybe,
-        yes,
-        x0,
-        v0,
-        1e-13,
-        jnp.where(need, krylov_maxiter, 0),
-    )
-    lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
-    lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
-    lo, up, _ = refine(
-        rows, pm.en, vals, maybe, yes, lo, up, epsilon, jnp.where(need, max_iter, 0)
-    )
-    lo, up = jnp.where(need, lo, lo_q), jnp.where(need, up, up_q)
-    return (lo + up) / 2, up, jnp.where(need, v, v0)
+
+    def krylov(krylov_iters, refine_iters):
+        x, v = krylov_candidate(
+            rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, krylov_iters
+        )
+        lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
+        lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
+        lo, up, _ = refine(rows, pm.en, vals, maybe, yes, lo, up, epsilon, refine_iters)
+        return lo, up, v
+
+    if batched:
+        lo, up, v = krylov(
+            jnp.where(need, krylov_maxiter, 0), jnp.where(need, max_iter, 0)
+        )
+        lo, up = jnp.where(need, lo, lo_q), jnp.where(need, up, up_q)
+        v = jnp.where(need, v, v0)
+    else:
+        lo, up, v = jax.lax.cond(
+            need,
+            lambda: krylov(krylov_maxiter, max_iter),
+            lambda: (lo_q, up_q, v0),
+        )
+    return (lo + up) / 2, up, v
 
 
 def _repair_step(pm, w, x, delta, repairable, total, ties=True):
@@ -198,6 +204,7 @@ def _repair_core(
     krylov_maxiter,
     total,
     ties,
+    batched,
 ):
     pm = _Padded(cs, ec, en, ep, pm_n, w0.shape[0])
     solve = partial(
@@ -208,6 +215,7 @@ def _repair_core(
         epsilon=epsilon,
         max_iter=max_iter,
         krylov_maxiter=krylov_maxiter,
+        batched=batched,
     )
     n = pm_n
     x, up, v = solve(w0, x0=jnp.zeros(n), v0=jnp.ones(n))
@@ -279,7 +287,7 @@ def _repair_core(
 
 
 _STATIC = ("pm_n", "max_sweeps", "max_iter", "krylov_maxiter", "total", "ties")
-_repair_loop = jax.jit(_repair_core, static_argnames=_STATIC)
+_repair_loop = jax.jit(partial(_repair_core, batched=False), static_argnames=_STATIC)
 
 
 @partial(jax.jit, static_argnames=_STATIC)
@@ -287,7 +295,7 @@ def _repair_batch(*args, **static):
     """`_repair_core` over a leading scenario axis of every argument: one program
     whose loop runs until the last scenario stops (the others keep their
     results)."""
-    return jax.vmap(partial(_repair_core, **static))(*args)
+    return jax.vmap(partial(_repair_core, batched=True, **static))(*args)
 
 
 def _unsafe_mask(model: ChoiceModel, unsafe) -> np.ndarray:
