@@ -240,3 +240,30 @@ def test_drn_byte_reader_declines_what_it_cannot_read(tmp_path, line, replace):
     n, at = X._drn_header(path, lines)
     body = data[data.index(b"\n", data.index(b"@model")) + 1 :]
     assert X._drn_body_bytes(body, at, n) is None
+
+
+def test_storm_exported_drn_takes_the_fast_reader(tmp_path):
+    """DRN as Storm itself writes it (rewards on state and action lines, tabs),
+    from its shipped DTMC examples: the vectorised reader reads each, equal to the
+    line reader."""
+    import glob
+
+    storm_io = pytest.importorskip("stormpy.io")
+    stormpy = pytest.importorskip("stormpy")
+
+    base = os.path.join(os.path.dirname(stormpy.__file__), "examples", "files")
+    names = ["brp-16-2.pm", "crowds-5-5.pm", "leader-3-5.pm", "nand-5-2.pm", "die.pm"]
+    read = 0
+    for f in sorted(glob.glob(os.path.join(base, "dtmc", "*.pm"))):
+        if os.path.basename(f) not in names:
+            continue
+        model = stormpy.build_model(stormpy.parse_prism_program(f))
+        path = tmp_path / (os.path.basename(f) + ".drn")
+        storm_io.export_to_drn(model, str(path))
+        fast, slow = _both_readers(path)
+        assert fast is not None, f
+        for a, b in zip(fast[:4], slow[:4]):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f)
+        assert fast[4] == slow[4] and fast[5] == slow[5], f
+        read += 1
+    assert read == len(names)
