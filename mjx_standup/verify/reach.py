@@ -15,6 +15,10 @@ Method (graph precomputation before numerics):
    `lax.while_loop` until max(u − l) ≤ 2ε; the midpoint is reported with the
    certified bound max(u − l)/2 ≤ ε.
 
+`reach` solves K targets of one DTMC in one batched program; `reach_many` the
+targets of several DTMCs ([model, target, state], operators padded to common
+sizes).
+
 Plain value iteration with a "successive iterates differ < ε" stop is unsound:
 it is never used here. Interval iteration alone is sound but needs
 ~N² steps on a gambler's ruin of size N; the Krylov candidate makes that O(1)

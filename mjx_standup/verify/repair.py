@@ -21,6 +21,9 @@ of x(init) is ≤ λ ("bound"), when the schedule is exhausted ("schedule"), or 
 The support of σ never changes (mass only moves between actions with σ > 0), so
 the graph precomputation (prob0/prob1) is done once on the host.
 
+`repair_many` runs the repairs of several models (a sweep's scenarios) as one
+program: the same loop under `jax.vmap`, each model stopping by its own rule.
+
 `optimal_bound` (beyond the paper) is the least failure probability any policy on
 the same model can reach: 1 − max_σ P(¬unsafe U goal), by policy iteration whose
 evaluations are certified DTMC solves.
