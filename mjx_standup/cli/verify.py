@@ -30,7 +30,8 @@ def _one_shot_memory() -> None:
 
     import numpy as np
 
-    hugepage = getattr(np._core.multiarray, "_set_madvise_hugepage", None)
+    core = getattr(np, "_core", None) or getattr(np, "core", None)  # NumPy 2 or 1
+    hugepage = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
     if hugepage is not None:  # what NUMPY_MADVISE_HUGEPAGE=0 sets at import
         hugepage(False)
     try:
