@@ -110,9 +110,8 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
     n = a.shape[0]
     ones = np.ones(n)
     k, label = csgraph.connected_components(a, directed=True, connection="strong")
-    rows = np.repeat(np.arange(n), np.diff(a.indptr))
-    size = np.bincount(label).max(initial=0)
-    if size <= _SMALL_COMPONENT and np.all(label[rows] >= label[a.indices]):
+    small = np.bincount(label).max(initial=0) <= _SMALL_COMPONENT
+    if small and np.all(np.repeat(label, np.diff(a.indptr)) >= label[a.indices]):
         perm = np.argsort(label, kind="stable")
         inv = np.empty(n, np.int64)
         inv[perm] = np.arange(n)

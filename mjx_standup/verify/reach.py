@@ -6,7 +6,8 @@ Method (graph precomputation before numerics):
    probability 1 (every path avoiding the target can still reach it). The rest are
    `maybe` states, where the fixed point x = P_mm x + b is unique.
 2. A fast candidate: BiCGSTAB (jax.scipy.sparse.linalg) on (I − P_mm) x = b, with a
-   `segment_sum` mat-vec, float64; or SuperLU (scipy) on the host as the fallback.
+   `segment_sum` mat-vec, float64; or the host's direct solve (`host._direct`)
+   as the fallback.
    Solving (I − P_mm) v = 1 too gives v, the expected number of steps in `maybe`.
 3. Certification: with η from the residuals, u = x + ηv and l = x − ηv satisfy
    F(u) ≤ u and F(l) ≥ l (checked numerically, not assumed). By monotonicity of the
@@ -35,11 +36,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, Dtmc
 from mjx_standup.verify.graph import prob01
-from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
+from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult, _direct
 
 __all__ = [
     "DEFAULT_EPSILON",
@@ -221,16 +221,16 @@ class PaddedOperator:
 
 
 def _direct_candidate(matrix: sp.csr_matrix, maybe: np.ndarray, yes: np.ndarray):
+    """x and v on the maybe states by the host's direct solve (`host._direct`:
+    by the system's components, else SuperLU), 0 elsewhere."""
     idx = np.flatnonzero(maybe)
-    sub = matrix[idx]
-    a = sub[:, idx]
-    b = np.asarray(sub[:, np.flatnonzero(yes)].sum(axis=1)).ravel()
-    system = (sp.identity(idx.size, format="csc") - a.tocsc()).tocsc()
-    lu = spla.splu(system)
     x = np.zeros(matrix.shape[0])
     v = np.zeros(matrix.shape[0])
-    x[idx] = lu.solve(b)
-    v[idx] = lu.solve(np.ones(idx.size))
+    if idx.size:
+        sub = matrix[idx]
+        a = sub[:, idx].tocsr()
+        b = np.asarray(sub[:, np.flatnonzero(yes)].sum(axis=1)).ravel()
+        x[idx], v[idx], _ = _direct(a, b)
     return x, v
 
 
@@ -247,7 +247,8 @@ def reach(
 
     All K problems are solved in one batched, jitted call. `method`: "auto"
     (QUICK_SWEEPS of interval iteration; where that is not yet tight, a Krylov
-    candidate, and SuperLU for any problem Krylov fails to certify),
+    candidate, and the host's direct solve for any problem Krylov fails to
+    certify),
     "krylov", "direct" or "interval" (interval iteration from 0 and 1 only).
     """
     return reach_many(
@@ -344,7 +345,7 @@ def reach_many(
             ok = ok | ~todo
         gap = (up - lo).max(axis=2)
         if method == "auto" and (gap > 2 * epsilon).any():
-            # Where the Krylov candidate is not tight enough, try SuperLU.
+            # Where the Krylov candidate is not tight enough, try the direct solve.
             bad = np.argwhere(gap > 2 * epsilon)
             for g, i in bad:
                 direct(g, i)
