@@ -59,19 +59,13 @@ from mjx_standup.monitor.store import OUTCOMES, Row, ScenarioFiles
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, build_choice_model
-from mjx_standup.verify.reach import reach_labels, reach_labels_many
+from mjx_standup.verify.reach import reach_labels_many
 from mjx_standup.verify.repair import repair, repair_many
 
 
 def readings(model, weights, precision):
     """({label: P(F label) at init}, the ReachResult of `total`)."""
-    res = reach_labels(
-        model.dtmc(weights),
-        labels=OUTCOMES,
-        unsafe=UNSAFE_LABELS,
-        epsilon=precision,
-    )
-    return {k: float(v.at(model.init)) for k, v in res.items()}, res["total"]
+    return readings_many([model], [weights], [precision])[0]
 
 
 def readings_many(models, weights, precisions):
@@ -251,13 +245,17 @@ class _Monitor:
 
     # -- one iteration, step by step
 
-    def check(self, g: int, policy: np.ndarray, counts):
-        """The scenario's learned model, σ on it and its readings before repair."""
-        cfg, ts = self.cfgs[g], time.perf_counter()
-        model, w = build_choice_model(
+    def model(self, policy: np.ndarray, counts):
+        """(the learned model, σ's weights on it) from σ and the counts."""
+        return build_choice_model(
             policy, counts.arrays(), self.learned.special, actions=ACTIONS
         )
-        before, total = readings(model, w, cfg.precision)
+
+    def check(self, g: int, policy: np.ndarray, counts):
+        """The scenario's learned model, σ on it and its readings before repair."""
+        ts = time.perf_counter()
+        model, w = self.model(policy, counts)
+        before, total = readings(model, w, self.cfgs[g].precision)
         return _Before(model, w, before, total, ts)
 
     def repair_options(self, g: int) -> dict:
@@ -312,12 +310,7 @@ class _Monitor:
                 f"iteration {it + 1}: check and repair {len(todo)} scenarios, batched"
             )
         ts = time.perf_counter()
-        built = [
-            build_choice_model(
-                policies[g], counts[g].arrays(), self.learned.special, actions=ACTIONS
-            )
-            for g in todo
-        ]
+        built = [self.model(policies[g], counts[g]) for g in todo]
         models, weights = [b[0] for b in built], [b[1] for b in built]
         precisions = [self.cfgs[g].precision for g in todo]
         before = readings_many(models, weights, precisions)

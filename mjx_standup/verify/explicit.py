@@ -517,7 +517,7 @@ def _lead2() -> np.ndarray:
     leading blanks."""
     lo, hi = np.divmod(np.arange(65536), 256)[::-1]
     a, b = _blank(lo), _blank(hi)
-    return (a.astype(np.int64) + (a & b)).astype(np.int64)
+    return a.astype(np.int64) + (a & b)
 
 
 _LEAD2 = _lead2()
@@ -669,12 +669,10 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
 
 def _tails(b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """The byte strings b[lo:hi] as one fixed-width bytes array."""
-    width = int((hi - lo).max())
-    out = np.zeros((lo.size, width), np.uint8)
-    for k in range(width):
-        inside = lo + k < hi
-        out[inside, k] = b[lo[inside] + k]
-    return out.view(f"S{width}").ravel()
+    n = hi - lo
+    win = _windows(b, lo, int(n.max()))
+    out = np.where(np.arange(win.shape[1]) < n[:, None], win, np.uint8(0))
+    return out.view(f"S{win.shape[1]}").ravel()
 
 
 def _floats(selected: np.ndarray) -> np.ndarray | None:
