@@ -13,8 +13,9 @@
 #   bash benchmarks/gpu_paper.sh stream  # the paper pipe on MuJoCo C (host cores) and
 #                                    # on MJX streamed; one learning batch
 #                                    # streamed and in lockstep (same seeds)
-#   bash benchmarks/gpu_paper.sh verify  # the sweep's repairs one by one and batched,
-#                                    # paper size (issue 12, item 4)
+#   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
+#                                    # the counts, one by one and batched, paper
+#                                    # size (issue 12, item 4)
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -136,13 +137,11 @@ stream1)
     --checkpoint-every 1 --out runs/gpu/learn --json
   ;;
 verify)
-  # Issue 12, item 4: the sweep's repairs one by one and as one batched program,
-  # at paper size (54,268 states), 9 scenarios (one of them also alone), then 27
-  # if time is left.
-  stage repair9 $((LIMIT * 2 / 3)) python3 -m benchmarks.bench_repair_many \
-    --states 54268 --scenarios 9 --one-by-one 1 --out runs/gpu/repair_many_9.json
-  stage repair27 $((LIMIT / 2)) python3 -m benchmarks.bench_repair_many \
-    --states 54268 --scenarios 27 --one-by-one 0 --out runs/gpu/repair_many_27.json
+  # Issue 12, item 4: one sweep iteration's check and repair at paper size
+  # (54,268 states) from σ and the counts: 27 scenarios batched with their models
+  # built on the device, one of them also alone on the host's model.
+  stage sweepverify27 $LIMIT python3 -m benchmarks.bench_sweep_verify \
+    --states 54268 --scenarios 27 --one-by-one 1 --out runs/gpu/sweep_verify_27.json
   ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then

@@ -15,7 +15,7 @@ from mjx_standup.learn.run import ACTIONS
 from mjx_standup.verify.dtmc import SpecialStates, build_choice_model
 
 
-def pipe_model(
+def pipe_counts(
     n_states: int = 17_618,
     layers: int = 13,
     actions: int = 8,
@@ -24,7 +24,8 @@ def pipe_model(
     tau: float = 10.0,
     self_loop: int = 0,
 ):
-    """Returns (model, weights, special) with about 400K DTMC transitions.
+    """(σ [S, 730], counts (s, a, s_next, n), special): what learn/ gives
+    `build_choice_model`.
 
     `self_loop` adds that many observations of "stayed in the same discretized
     state" to every (s, a): learned pipes have many such steps, and they make the
@@ -75,5 +76,12 @@ def pipe_model(
     policy[policy_rows, policy_cols] = policy_vals
     policy[n_core:, ACTIONS.reset] = 1.0
     counts = tuple(np.asarray(v) for v in (s_list, a_list, t_list, c_list))
+    return policy, counts, special
+
+
+def pipe_model(n_states: int = 17_618, **kw):
+    """Returns (model, weights, special) with about 400K DTMC transitions at the
+    default size (`pipe_counts`'s arguments)."""
+    policy, counts, special = pipe_counts(n_states, **kw)
     model, weights = build_choice_model(policy, counts, special, actions=ACTIONS)
     return model, weights, special

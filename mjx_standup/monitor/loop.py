@@ -8,7 +8,8 @@ Every iteration, for each scenario still running (`monitor.config.Scenario`):
    initial state;
 2. repair σ (`verify.repair`; the reference monitor's "total" repair by default,
    or a δ schedule) and check again (`total_af`, the `_af` readings); on a GPU
-   steps 1-2 of all scenarios run as batched device programs (`verify_batch`);
+   steps 1-2 of all scenarios run as batched device programs (`verify_batch`),
+   the models built where σ and the counts are (`verify.device`);
 3. then all scenarios' episodes run as one batch in one compiled program (the
    fault and perturbations are per-robot data, σ a [G, S, 730] table indexed by
    scenario), each robot sampling its actions from its scenario's repaired σ;
@@ -58,6 +59,7 @@ from mjx_standup.monitor.config import (
 from mjx_standup.monitor.store import OUTCOMES, Row, ScenarioFiles
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
+from mjx_standup.verify.device import DeviceModel, device_model, reach_labels_device
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, build_choice_model
 from mjx_standup.verify.reach import reach_labels_many
 from mjx_standup.verify.repair import repair, repair_many
@@ -69,16 +71,26 @@ def readings(model, weights, precision):
 
 
 def readings_many(models, weights, precisions):
-    """`readings` of several models, as batched programs (one per precision)."""
+    """`readings` of several models (ChoiceModels, or DeviceModels: read on the
+    device), as batched programs (one per precision)."""
     out = [None] * len(models)
     for p in sorted(set(precisions)):
         which = [i for i, q in enumerate(precisions) if q == p]
-        res = reach_labels_many(
-            [models[i].dtmc(weights[i]) for i in which],
-            labels=OUTCOMES,
-            unsafe=UNSAFE_LABELS,
-            epsilon=p,
-        )
+        if isinstance(models[which[0]], DeviceModel):
+            res = reach_labels_device(
+                [models[i] for i in which],
+                [weights[i] for i in which],
+                OUTCOMES,
+                unsafe=UNSAFE_LABELS,
+                epsilon=p,
+            )
+        else:
+            res = reach_labels_many(
+                [models[i].dtmc(weights[i]) for i in which],
+                labels=OUTCOMES,
+                unsafe=UNSAFE_LABELS,
+                epsilon=p,
+            )
         for i, r in zip(which, res):
             m = models[i]
             out[i] = ({k: float(v.at(m.init)) for k, v in r.items()}, r["total"])
@@ -251,6 +263,20 @@ class _Monitor:
             policy, counts.arrays(), self.learned.special, actions=ACTIONS
         )
 
+    def device_model(self, policy: np.ndarray, counts: M.Counts) -> DeviceModel:
+        """The learned model built on the device, from σ and the counts table
+        where they are (`verify.device`): what the batched check reads."""
+        return device_model(
+            policy,
+            counts.key_sa,
+            counts.key_next,
+            counts.n,
+            counts.size,
+            self.learned.special,
+            n_actions=ACTIONS.n,
+            reset=ACTIONS.reset,
+        )
+
     def check(self, g: int, policy: np.ndarray, counts):
         """The scenario's learned model, σ on it and its readings before repair."""
         ts = time.perf_counter()
@@ -303,15 +329,17 @@ class _Monitor:
 
     def check_and_repair_all(self, it: int, todo, policies, counts, status=None):
         """`check_and_repair` of every scenario in `todo` as batched device
-        programs: the readings of all learned models (`verify.reach_labels_many`),
-        their repairs (`verify.repair_many`), the readings of the repaired σ."""
+        programs: the learned models built on the device, the readings of all of
+        them (`verify.device.reach_labels_device`), their repairs
+        (`verify.repair_many`), the readings of the repaired σ."""
         if status is not None:
             status(
                 f"iteration {it + 1}: check and repair {len(todo)} scenarios, batched"
             )
         ts = time.perf_counter()
-        built = [self.model(policies[g], counts[g]) for g in todo]
-        models, weights = [b[0] for b in built], [b[1] for b in built]
+        with jax.enable_x64(True):
+            models = [self.device_model(policies[g], counts[g]) for g in todo]
+        weights = [m.w for m in models]
         precisions = [self.cfgs[g].precision for g in todo]
         before = readings_many(models, weights, precisions)
         reps = repair_many(

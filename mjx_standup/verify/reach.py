@@ -284,28 +284,47 @@ def reach_many(
     tmasks = [np.atleast_2d(np.asarray(t, bool)) for t in targets]
     if len(tmasks) != len(dtmcs) or len({t.shape[0] for t in tmasks}) > 1:
         raise ValueError("need the same number of target masks for every DTMC")
-    g_n, k = len(dtmcs), tmasks[0].shape[0]
     matrices = [d.matrix() for d in dtmcs]
     sizes = tuple(max(PaddedOperator.sizes(d)[j] for d in dtmcs) for j in range(2))
     ops = [PaddedOperator.from_dtmc(d, sizes) for d in dtmcs]
-    n_pad = sizes[0]
     sets = [[prob01(m, t) for t in tm] for m, tm in zip(matrices, tmasks)]
     maybe = np.stack(
         [[op.pad(~no & ~yes, False) for no, yes in s] for op, s in zip(ops, sets)]
     )
     yes = np.stack([[op.pad(y, False) for _, y in s] for op, s in zip(ops, sets)])
-    used = [[method] * k for _ in range(g_n)]
 
     def direct(g, i):
         no_i, yes_i = sets[g][i]
-        xd, vd = _direct_candidate(matrices[g], ~no_i & ~yes_i, yes_i)
-        n = ops[g].n
-        x[g, i, :n], v[g, i, :n] = xd, vd
+        return _direct_candidate(matrices[g], ~no_i & ~yes_i, yes_i)
 
     with jax.enable_x64(True):
         args = tuple(
             jnp.stack([getattr(op, f) for op in ops]) for f in ("rows", "cols", "vals")
         )
+    return _solve_problems(
+        args,
+        maybe,
+        yes,
+        [op.n for op in ops],
+        direct,
+        t0,
+        epsilon=epsilon,
+        method=method,
+        max_iter=max_iter,
+        krylov_maxiter=krylov_maxiter,
+    )
+
+
+def _solve_problems(
+    args, maybe, yes, ns, direct, t0, *, epsilon, method, max_iter, krylov_maxiter
+):
+    """The numeric stages of `reach_many` on prepared problems: operators `args`
+    (rows, cols, vals) [G, E_pad], masks `maybe`, `yes` [G, K, n_pad], the real
+    state counts `ns` and `direct(g, i)` -> (x, v) [n] of the host's direct solve
+    (only called where the device's candidate is not tight enough)."""
+    g_n, k, n_pad = maybe.shape
+    used = [[method] * k for _ in range(g_n)]
+    with jax.enable_x64(True):
         x = np.zeros((g_n, k, n_pad))
         v = np.ones((g_n, k, n_pad))
         iters = np.zeros((g_n, k), np.int64)
@@ -335,7 +354,7 @@ def reach_many(
         elif method == "direct":
             for g in range(g_n):
                 for i in range(k):
-                    direct(g, i)
+                    x[g, i, : ns[g]], v[g, i, : ns[g]] = direct(g, i)
         else:
             x[:] = np.nan  # no candidate: interval iteration from (0, 1)
         lo, up, ok = map(np.array, _certify_grid(*args, maybe, yes, x, v))
@@ -348,7 +367,7 @@ def reach_many(
             # Where the Krylov candidate is not tight enough, try the direct solve.
             bad = np.argwhere(gap > 2 * epsilon)
             for g, i in bad:
-                direct(g, i)
+                x[g, i, : ns[g]], v[g, i, : ns[g]] = direct(g, i)
             lo2, up2, ok2 = map(np.array, _certify_grid(*args, maybe, yes, x, v))
             for g, i in bad:
                 if (up2[g, i] - lo2[g, i]).max() < gap[g, i]:
@@ -362,11 +381,11 @@ def reach_many(
         iters = iters + sweeps
     seconds = time.perf_counter() - t0
     out = []
-    for g, op in enumerate(ops):
+    for g, n in enumerate(ns):
         row = []
         for i in range(k):
-            lower, upper = lo[g, i, : op.n], up[g, i, : op.n]
-            bound = float(np.max(upper - lower) / 2) if op.n else 0.0
+            lower, upper = lo[g, i, :n], up[g, i, :n]
+            bound = float(np.max(upper - lower) / 2) if n else 0.0
             row.append(
                 ReachResult(
                     values=(lower + upper) / 2,

@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_standup.verify.device import DeviceModel, graph_sets
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel
 from mjx_standup.verify.reach import (
     DEFAULT_EPSILON,
@@ -92,8 +93,11 @@ def _pad_model(model: ChoiceModel, sizes=None) -> _Padded:
     """The model's arrays padded to bucket sizes (or to `sizes` = (n_pad, c_pad,
     e_pad), at least as large, for a batch): padding choices sit in the last
     state, padding entries in the last choice, with probability 0."""
-    e = model.entry_choice.size
     n_pad, c_pad, e_pad = sizes or _sizes(model)
+    if isinstance(model, DeviceModel):
+        p = model.padded((n_pad, c_pad, e_pad))
+        return _Padded(p.cs, p.ec, p.en, p.ep, n_pad, c_pad)
+    e = model.entry_choice.size
     cs = np.full(c_pad, n_pad - 1, np.int32)
     cs[: model.n_choices] = model.choice_state
     ec = np.full(e_pad, c_pad - 1, np.int32)
@@ -103,7 +107,9 @@ def _pad_model(model: ChoiceModel, sizes=None) -> _Padded:
     return _Padded(*(jnp.asarray(a) for a in (cs, ec, en, ep)), n_pad, c_pad)
 
 
-def _sizes(model: ChoiceModel) -> tuple[int, int, int]:
+def _sizes(model: ChoiceModel | DeviceModel) -> tuple[int, int, int]:
+    if isinstance(model, DeviceModel):
+        return model.sizes()
     return (
         _bucket(model.n_states + 1),
         _bucket(model.n_choices + 1),
@@ -340,8 +346,12 @@ def _job(model, weights, *, bound, deltas, improve_eps, mode, unsafe, epsilon, t
         raise ValueError(f"the bound λ must be in [0, 1], got {bound}")
     w0 = np.asarray(weights, np.float64)
     target = _unsafe_mask(model, unsafe)
-    no, yes = prob01(model.dtmc(w0).matrix(), target)
-    support = np.bincount(model.choice_state[w0 > 0], minlength=model.n_states)
+    if isinstance(model, DeviceModel):  # built on the device: stays there
+        w0 = w0[: model.n_choices]
+        no, yes, support = graph_sets(model, w0, target)
+    else:
+        no, yes = prob01(model.dtmc(w0).matrix(), target)
+        support = np.bincount(model.choice_state[w0 > 0], minlength=model.n_states)
     return _Job(
         model,
         w0,

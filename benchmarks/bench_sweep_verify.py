@@ -1,0 +1,178 @@
+"""Benchmark one sweep iteration's check and repair, from σ and the counts to the
+repaired σ: one scenario at a time on the host's model (the CPU default) against
+all scenarios batched, their models built on the device (the GPU default; issue
+12, item 4: ≤ 1 s per scenario-iteration at paper size).
+
+Per scenario, both paths do what `monitor.loop` does each iteration: build the
+learned model of σ and the counts, read P(F goal | fallen | collided | far) and
+the total, repair σ (the sweep's schedules in turn: the paper's δ schedule, then
+"total"), read again, and write the repaired σ as a dense [S, 730] array. The
+models are synthetic pipe-shaped learned models (`benchmarks.pipe_dtmc`); building
+one takes ~13 s of Python, so `--distinct` of them are made and the scenarios
+cycle through them (each scenario is still checked and repaired on its own).
+
+    python -m benchmarks.bench_sweep_verify --states 54268 --scenarios 27 \
+        --one-by-one 1 --out F.json
+    python -m benchmarks.bench_sweep_verify --states 3000 --scenarios 4   # a CPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.pipe_dtmc import pipe_counts
+from mjx_standup.learn import counts as M
+from mjx_standup.learn.run import ACTIONS
+from mjx_standup.monitor.loop import readings_many
+from mjx_standup.verify.device import device_model
+from mjx_standup.verify.dtmc import build_choice_model
+from mjx_standup.verify.repair import repair, repair_many
+
+SCHEDULES = ({"mode": "delta"}, {"mode": "total"})
+PRECISION = 1e-6
+
+
+def _table(counts):
+    s, a, s2, n = counts
+    cap = 1 << int(np.ceil(np.log2(2 * len(s) + 1024)))
+    return M.add(M.Counts.empty(cap), s, a, s2, np.asarray(n, np.float32))
+
+
+def one_by_one(scenarios, options):
+    """The host's model, then the device's repair, a scenario at a time."""
+    out = []
+    for (policy, table, special), o in zip(scenarios, options):
+        model, w = build_choice_model(policy, table.arrays(), special,
+                                      actions=ACTIONS)  # fmt: skip
+        before = readings_many([model], [w], [PRECISION])[0]
+        rep = repair(model, w, **o)
+        after = readings_many([model], [rep.weights], [PRECISION])[0]
+        out.append((before[0], after[0], rep, model.dense_policy(rep.weights, 730)))
+    return out
+
+
+def batched(scenarios, options):
+    """Every scenario's model built on the device; readings, repairs and
+    readings as batched programs."""
+    with jax.enable_x64(True):
+        models = [
+            device_model(
+                jnp.asarray(policy),
+                t.key_sa,
+                t.key_next,
+                t.n,
+                t.size,
+                special,
+                n_actions=ACTIONS.n,
+                reset=ACTIONS.reset,
+            )
+            for policy, t, special in scenarios
+        ]
+    precisions = [PRECISION] * len(models)
+    before = readings_many(models, [m.w for m in models], precisions)
+    reps = repair_many(models, [m.w for m in models], options=options)
+    after = readings_many(models, [r.weights for r in reps], precisions)
+    return [
+        (b[0], a[0], r, m.dense_policy(r.weights, 730))
+        for b, a, r, m in zip(before, after, reps, models)
+    ]
+
+
+def _same(x, y) -> bool:
+    (b1, a1, r1, p1), (b2, a2, r2, p2) = x, y
+    close = all(abs(b1[k] - b2[k]) <= 2e-6 and abs(a1[k] - a2[k]) <= 2e-6 for k in b1)
+    return (
+        close
+        and r1.reason == r2.reason
+        and r1.sweeps == r2.sweeps
+        and np.allclose(p1, p2, atol=1e-9)
+    )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=54_268)
+    ap.add_argument("--scenarios", type=int, default=9)
+    ap.add_argument("--distinct", type=int, default=3)
+    ap.add_argument("--self-loop", type=int, default=20, dest="self_loop")
+    ap.add_argument("--bound", type=float, default=1e-3)
+    ap.add_argument(
+        "--one-by-one",
+        type=int,
+        dest="one_by_one",
+        help="run only the first N scenarios one by one (default: all); their "
+        "results are compared with the batch's",
+    )
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    distinct = []
+    for g in range(min(args.distinct, args.scenarios)):
+        policy, counts, special = pipe_counts(
+            args.states, seed=g, self_loop=args.self_loop
+        )
+        distinct.append((policy, _table(counts), special))
+    scenarios = [distinct[g % len(distinct)] for g in range(args.scenarios)]
+    options = [
+        dict(SCHEDULES[g % len(SCHEDULES)], bound=args.bound)
+        for g in range(args.scenarios)
+    ]
+    build_s = time.perf_counter() - t0
+    print(f"{len(distinct)} learned runs of {args.states} states made in "
+          f"{build_s:.1f} s", flush=True)  # fmt: skip
+    k = args.scenarios if args.one_by_one is None else args.one_by_one
+    runs = {
+        "one_by_one": lambda: one_by_one(scenarios[:k], options[:k]),
+        "batched": lambda: batched(scenarios, options),
+    }
+    times, results = {}, {}
+    for name, fn in runs.items():
+        if name == "one_by_one" and k == 0:
+            continue
+        for call in ("first", "warm"):
+            t = time.perf_counter()
+            results[name] = fn()
+            times[f"{name}_{call}_s"] = time.perf_counter() - t
+            print(f"{name} {call}: {times[f'{name}_{call}_s']:.2f} s", flush=True)
+    batch = results["batched"]
+    same = [_same(a, b) for a, b in zip(results.get("one_by_one", []), batch)]
+    row = dict(
+        date=time.strftime("%Y-%m-%d"),
+        machine=platform.node(),
+        device=str(jax.devices()[0]),
+        jax=jax.__version__,
+        command="python -m benchmarks.bench_sweep_verify " + " ".join(argv or []),
+        states=args.states,
+        scenarios=args.scenarios,
+        distinct=len(distinct),
+        one_by_one=k,
+        sweeps=[r[2].sweeps for r in batch],
+        reasons=[r[2].reason for r in batch],
+        total_before=[r[0]["total"] for r in batch],
+        total_after=[r[1]["total"] for r in batch],
+        same_results=all(same) if same else None,  # None: none compared
+        make_s=build_s,
+        **times,
+        per_scenario_batched_warm_s=times["batched_warm_s"] / args.scenarios,
+        per_scenario_one_by_one_warm_s=(
+            times["one_by_one_warm_s"] / k if k else None
+        ),
+        target_per_scenario_s=1.0,
+    )
+    print(json.dumps(row))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(row, f, indent=1)
+
+
+if __name__ == "__main__":
+    import sys
+
+    main(sys.argv[1:])
