@@ -177,6 +177,8 @@ CASES = [
     ("ckpt-negative-batch", checkpoint(batch=np.int64(-5)), RESUME, ["batch"]),
     ("ckpt-batch-past-end", checkpoint(batch=np.int64(99)), RESUME, ["batch"]),
     ("ckpt-truncated", truncate("run/checkpoint.npz"), RESUME, ["checkpoint.npz"]),
+    ("ckpt-rows-cut", checkpoint(key_sa=lambda a: a[:-1]), RESUME, ["key_sa", "rows"]),
+    ("ckpt-capacity", checkpoint(capacity=np.int64(7)), RESUME, ["capacity"]),
     ("config-garbage", write("run/config.json", "{oops"), RESUME, ["config.json"]),
     ("resume-changed", nothing, RESUME + ["--episodes", "999"], ["episodes"]),
     (

@@ -183,6 +183,27 @@ def test_rescale_caps_each_state_action_at_k():
 # ------------------------------------------------------------------- mapper
 
 
+def test_counts_table_saves_its_used_rows_and_loads_whole():
+    """A checkpoint holds the used rows and the capacity, not the empty room; it
+    loads as the same table, as does the whole-table form of earlier versions."""
+    rng = np.random.default_rng(3)
+    c = M.add(M.Counts.empty(4096, 5), rng.integers(0, 9, 300),
+              rng.integers(0, 5, 300), rng.integers(0, 9, 300))  # fmt: skip
+    saved = c.table_arrays("g0_")
+    assert saved["g0_key_sa"].shape == (int(c.size),) and int(c.size) < 300
+    assert int(saved["g0_capacity"]) == 4096
+    old = {k: v for k, v in saved.items() if k != "g0_capacity"}
+    for k in ("key_sa", "key_next", "n"):
+        old[f"g0_{k}"] = np.asarray(getattr(c, k))
+    for z in (saved, old):
+        back = M.Counts.from_table_arrays(z, "g0_", n_actions=5)
+        for k in ("key_sa", "key_next", "n", "size", "overflow"):
+            np.testing.assert_array_equal(getattr(back, k), getattr(c, k), k)
+    saved["g0_size"] = np.int64(5000)
+    with pytest.raises(ValueError, match="says 5000 used of 4096"):
+        M.Counts.from_table_arrays(saved, "g0_", n_actions=5)
+
+
 def test_nearest_matches_scipy_kdtree():
     rng = np.random.default_rng(5)
     table = rng.normal(size=(5000, 25)).astype(np.float32)

@@ -66,23 +66,42 @@ class Counts:
         )
 
     def table_arrays(self, prefix: str = "") -> dict:
-        """The whole table as plain arrays (for checkpoints), keys under `prefix`."""
+        """The table as plain arrays (for checkpoints), keys under `prefix`: its
+        used rows and its capacity (the empty rows are not written: at paper
+        scale a table is mostly room to grow)."""
+        k = int(self.size)
         return {
-            f"{prefix}key_sa": np.asarray(self.key_sa),
-            f"{prefix}key_next": np.asarray(self.key_next),
-            f"{prefix}n": np.asarray(self.n),
-            f"{prefix}size": np.int64(self.size),
+            f"{prefix}key_sa": np.asarray(self.key_sa[:k]),
+            f"{prefix}key_next": np.asarray(self.key_next[:k]),
+            f"{prefix}n": np.asarray(self.n[:k]),
+            f"{prefix}size": np.int64(k),
+            f"{prefix}capacity": np.int64(self.capacity),
             f"{prefix}overflow": np.float64(self.overflow),
         }
 
     @classmethod
     def from_table_arrays(cls, z, prefix: str = "", n_actions: int = 730) -> Counts:
-        """The table saved by `table_arrays`."""
+        """The table saved by `table_arrays` (also the whole-table form that
+        earlier versions wrote, without `capacity`)."""
+        key_sa = np.asarray(z[f"{prefix}key_sa"])
+        cap = int(z[f"{prefix}capacity"]) if f"{prefix}capacity" in z else key_sa.size
+        size = int(z[f"{prefix}size"])
+        if not 0 <= size <= min(cap, key_sa.size):
+            raise ValueError(
+                f"counts table {prefix or ''}holds {key_sa.size} rows, says {size} "
+                f"used of {cap}"
+            )
+
+        def grow(a, fill, dtype):
+            out = np.full(cap, fill, dtype)
+            out[:size] = np.asarray(a)[:size]
+            return jnp.asarray(out)
+
         return cls(
-            key_sa=jnp.asarray(z[f"{prefix}key_sa"]),
-            key_next=jnp.asarray(z[f"{prefix}key_next"]),
-            n=jnp.asarray(z[f"{prefix}n"]),
-            size=jnp.int32(z[f"{prefix}size"]),
+            key_sa=grow(key_sa, EMPTY, np.int32),
+            key_next=grow(z[f"{prefix}key_next"], EMPTY, np.int32),
+            n=grow(z[f"{prefix}n"], 0.0, np.float32),
+            size=jnp.int32(size),
             overflow=jnp.float32(z[f"{prefix}overflow"]),
             n_actions=n_actions,
         )

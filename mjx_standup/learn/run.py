@@ -96,13 +96,17 @@ def _check_checkpoint(path, z, cfg, n_states) -> None:
     if q.shape != (n_states, C.N_ACTIONS) or not np.all(np.isfinite(q)):
         bad(f"q must be finite with shape ({n_states}, {C.N_ACTIONS}), got {q.shape}")
     cap = cfg.counts_capacity
-    for name in ("key_sa", "key_next", "n"):
-        if z[name].shape != (cap,):
-            bad(f"{name} must have the run's counts capacity {cap}")
+    if "capacity" in z and (z["capacity"].shape != () or int(z["capacity"]) != cap):
+        bad(f"capacity must be the run's counts capacity {cap}")
     size = z["size"]
     if size.shape != () or not 0 <= int(size) <= cap:
         bad(f"size must be in 0..{cap}")
     k = int(size)
+    # The used rows (or, as earlier versions wrote, the whole table).
+    rows = (k,) if "capacity" in z else (cap,)
+    for name in ("key_sa", "key_next", "n"):
+        if z[name].shape != rows:
+            bad(f"{name} must have {rows[0]} rows")
     sa, nxt, n = z["key_sa"][:k], z["key_next"][:k], z["n"][:k]
     if k and not (
         0 <= sa.min() and sa.max() < n_states * C.N_ACTIONS

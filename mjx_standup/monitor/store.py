@@ -195,9 +195,16 @@ def load_checkpoint(path, n_scen, shape):
     """(iteration, policies [S, A] per scenario, Counts per scenario, reasons)."""
     z = files.load_npz(path)
     policies, counts = [], []
-    for g in range(n_scen):
-        pol = np.zeros(shape)
-        pol[z[f"g{g}_state"], z[f"g{g}_action"]] = z[f"g{g}_prob"]
-        policies.append(pol)
-        counts.append(M.Counts.from_table_arrays(z, f"g{g}_"))
-    return int(z["iteration"]), policies, counts, [int(r) for r in z["reasons"]]
+    try:
+        for g in range(n_scen):
+            pol = np.zeros(shape)
+            pol[z[f"g{g}_state"], z[f"g{g}_action"]] = z[f"g{g}_prob"]
+            policies.append(pol)
+            counts.append(M.Counts.from_table_arrays(z, f"g{g}_"))
+        return int(z["iteration"]), policies, counts, [int(r) for r in z["reasons"]]
+    except KeyError as e:
+        raise files.RunFileError(path, f"lacks {e.args[0]!r}") from None
+    except (ValueError, IndexError, TypeError) as e:
+        if isinstance(e, files.RunFileError):
+            raise
+        raise files.RunFileError(path, f"does not hold a checkpoint ({e})") from None
