@@ -314,6 +314,13 @@ def device_model(
     module docstring), on the device; `sizes` = (n_pad, c_pad, e_pad) pads it at
     least that far. Raises ValueError for σ rows that are not distributions and
     for a table that is not learn/'s (sorted, unique, n > 0), naming the first."""
+    with jax.enable_x64(True):
+        return _device_model(
+            policy, key_sa, key_next, n, size, special, n_actions, reset, sizes
+        )
+
+
+def _device_model(policy, key_sa, key_next, n, size, special, n_actions, reset, sizes):
     policy = jnp.asarray(policy, jnp.float64)
     n_states = policy.shape[0]
     if policy.shape[1] != n_actions:
