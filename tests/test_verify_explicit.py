@@ -171,22 +171,31 @@ def test_storm_mdp_fixture_reads_as_choices(storm_files):
     np.testing.assert_allclose(sums, 1.0)
 
 
-def _both_readers(path):
-    """(NumPy byte reader's result or None, the line reader's) for a DRN file."""
+def _both_readers(path, chunk=None):
+    """(NumPy byte reader's result or None, the line reader's) for a DRN file;
+    `chunk`: the byte reader in pieces of about that many bytes."""
     from mjx_standup.verify import explicit as X
 
-    data = open(path, "rb").read()
+    with open(path, "rb") as f:
+        data = f.read()
     lines = data.decode().splitlines()
     n, at = X._drn_header(path, lines)
     end = data.index(b"@model")
     body = data[data.index(b"\n", end) + 1 :]
-    return X._drn_body_bytes(body, at, n), X._drn_body(path, lines, at, n)
+    fast = (
+        X._drn_body_bytes(body, at, n)
+        if chunk is None
+        else X._drn_body_chunks(body, at, n, chunk)
+    )
+    return fast, X._drn_body(path, lines, at, n)
 
 
-def test_drn_byte_reader_equals_the_line_reader(tmp_path):
+@pytest.mark.parametrize("chunk", [None, 7, 300])
+def test_drn_byte_reader_equals_the_line_reader(tmp_path, chunk):
     """A written model with labels and a reward, with LF and CRLF line ends, blank
     lines and no final newline: the vectorised reader gives what the line-by-line
-    one gives (entries, file line numbers, labels, rewards)."""
+    one gives (entries, file line numbers, labels, rewards), read whole or in
+    pieces (one state each, or a few)."""
     path = tmp_path / "m.drn"
     rng = np.random.default_rng(3)
     n = 40
@@ -203,7 +212,7 @@ def test_drn_byte_reader_equals_the_line_reader(tmp_path):
     last = text.rstrip("\n").replace("state 9\n", "state 9 goal init2\n\n")
     (tmp_path / "odd.drn").write_text(last)
     for name in ("lf.drn", "crlf.drn", "odd.drn"):
-        fast, slow = _both_readers(tmp_path / name)
+        fast, slow = _both_readers(tmp_path / name, chunk)
         assert fast is not None, name
         for a, b in zip(fast[:4], slow[:4]):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
@@ -240,6 +249,7 @@ def test_drn_byte_reader_declines_what_it_cannot_read(tmp_path, line, replace):
     n, at = X._drn_header(path, lines)
     body = data[data.index(b"\n", data.index(b"@model")) + 1 :]
     assert X._drn_body_bytes(body, at, n) is None
+    assert X._drn_body_chunks(body, at, n, chunk=4) is None  # in pieces too
 
 
 def test_storm_exported_drn_takes_the_fast_reader(tmp_path):
@@ -260,10 +270,11 @@ def test_storm_exported_drn_takes_the_fast_reader(tmp_path):
         model = stormpy.build_model(stormpy.parse_prism_program(f))
         path = tmp_path / (os.path.basename(f) + ".drn")
         storm_io.export_to_drn(model, str(path))
-        fast, slow = _both_readers(path)
-        assert fast is not None, f
-        for a, b in zip(fast[:4], slow[:4]):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f)
-        assert fast[4] == slow[4] and fast[5] == slow[5], f
+        for chunk in (None, 4096):
+            fast, slow = _both_readers(path, chunk)
+            assert fast is not None, f
+            for a, b in zip(fast[:4], slow[:4]):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), f)
+            assert fast[4] == slow[4] and fast[5] == slow[5], f
         read += 1
     assert read == len(names)
