@@ -140,8 +140,9 @@ verify)
   # Issue 12, item 4: one sweep iteration's check and repair at paper size
   # (54,268 states) from σ and the counts: 27 scenarios batched with their models
   # built on the device, one of them also alone on the host's model.
-  stage sweepverify27 $LIMIT python3 -m benchmarks.bench_sweep_verify \
-    --states 54268 --scenarios 27 --one-by-one 1 --out runs/gpu/sweep_verify_27.json
+  n=${VERIFY_SCENARIOS:-27}
+  stage sweepverify$n $LIMIT python3 -m benchmarks.bench_sweep_verify \
+    --states 54268 --scenarios $n --one-by-one 1 --out runs/gpu/sweep_verify_$n.json
   ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
