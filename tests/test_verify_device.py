@@ -159,7 +159,7 @@ def test_readings_on_the_device_equal_the_host():
 
 
 def test_repairs_of_device_models_equal_the_host_repairs():
-    built = [learned(s, n_states=n) for s, n in enumerate((40, 90, 60))]
+    built = [learned(s, n_states=n) for s, n in enumerate((60, 60, 90))]
     options = [dict(bound=1e-4), dict(mode="total", bound=1e-4),
                dict(bound=0.5, deltas=(0.3, 0.05))]  # fmt: skip
     models = [build(*b) for b in built]
