@@ -5,6 +5,8 @@
   `pctl`: properties, `check`: model files (what `mjx-standup check` runs);
 - `reach`: the jitted certified solver, `repair`: greedy repair as one jitted loop
   (both also for many models in one batched program: `reach_many`, `repair_many`);
+- `device`: learned models built, precomputed and read on the device, from σ and
+  learn/'s counts table where they are (`device_model`, `reach_labels_device`);
 - `storm`: the cross-check against stormpy.
 
 Names are imported on first use, so that a one-shot check on the host never
@@ -15,6 +17,9 @@ import importlib
 
 _WHERE = {
     "ActionIds": "dtmc",
+    "DeviceModel": "device",
+    "device_model": "device",
+    "reach_labels_device": "device",
     "ChoiceModel": "dtmc",
     "Dtmc": "dtmc",
     "SpecialStates": "dtmc",
