@@ -41,7 +41,12 @@ import numpy as np
 
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel, SpecialStates
 from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
-from mjx_standup.verify.reach import _bucket, _direct_candidate, _solve_problems
+from mjx_standup.verify.reach import (
+    _bucket,
+    _check_options,
+    _direct_candidate,
+    _solve_problems,
+)
 
 
 @dataclass(frozen=True)
@@ -440,6 +445,7 @@ def reach_labels_device(
     DeviceModel under its weights ([n_choices] or [c_pad]), as
     `reach.reach_labels_many` gives them for the models' DTMCs: padded to common
     sizes, graph precomputation and every certified stage on the device."""
+    _check_options(method, epsilon)
     t0 = time.perf_counter()
     models = list(models)
     if len(weights) != len(models):

@@ -273,12 +273,7 @@ def reach_many(
     """`reach` of several DTMCs, each with as many target masks, in one batched
     program per stage: the operators padded to common sizes, the problems laid
     out [model, target, state]. Results as `reach` gives each DTMC alone."""
-    if method not in METHODS:
-        raise ValueError(
-            f"unknown method {method!r} (choose from {', '.join(METHODS)})"
-        )
-    if not (0 < epsilon < 1):
-        raise ValueError(f"epsilon must be in (0, 1), got {epsilon}")
+    _check_options(method, epsilon)
     t0 = time.perf_counter()
     dtmcs = list(dtmcs)
     tmasks = [np.atleast_2d(np.asarray(t, bool)) for t in targets]
@@ -313,6 +308,15 @@ def reach_many(
         max_iter=max_iter,
         krylov_maxiter=krylov_maxiter,
     )
+
+
+def _check_options(method: str, epsilon: float) -> None:
+    if method not in METHODS:
+        raise ValueError(
+            f"unknown method {method!r} (choose from {', '.join(METHODS)})"
+        )
+    if not (0 < epsilon < 1):
+        raise ValueError(f"epsilon must be in (0, 1), got {epsilon}")
 
 
 def _solve_problems(
