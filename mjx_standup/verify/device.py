@@ -19,14 +19,13 @@ way `repair` pads it:
   as a fixed point of one segment-max per round (as many rounds as the longest
   shortest path to the target: a few hundred on pipe models, each one pass over
   the entries). Equal to `graph.prob01` (tested).
-
 - `reach_labels_device(models, weights, labels)`: `reach.reach_labels_many` of
   such models (the same certified stages, `reach._solve_problems`); the host's
   direct solve, where the device's candidate is not tight enough, gets that
   model's operator from the device.
 
-`repair.repair_many` takes DeviceModels as it takes ChoiceModels. All of it runs
-under `jax.enable_x64(True)`, as the verify programs do.
+`repair.repair_many` takes DeviceModels as it takes ChoiceModels. Everything here
+runs in float64 (`jax.enable_x64`), as the verify programs do.
 """
 
 from __future__ import annotations
