@@ -87,6 +87,29 @@ def test_iteration_zero_matches_storm_on_the_learned_model(monitored, learned_ru
     assert abs(storm - row["total"]) <= 2e-6
 
 
+def test_a_garbled_checkpoint_is_one_named_error(monitored, learned_run, tmp_path):
+    """A monitoring checkpoint that lacks a field, or whose counts table does not
+    add up, is a RunFileError naming the file (the CLI's one line), not a
+    KeyError from deep inside."""
+    from mjx_standup.files import RunFileError
+
+    out, _ = monitored
+    shape = load_learned(learned_run).q.shape
+    with np.load(os.path.join(out, "checkpoint.npz")) as z:
+        arrays = {k: z[k] for k in z.files}
+    for change, words in (
+        (dict(g0_n=None), "lacks 'g0_n'"),
+        (dict(g1_size=np.int64(10**9)), "does not hold a checkpoint"),
+    ):
+        edited = {k: v for k, v in arrays.items() if k not in change}
+        edited.update({k: v for k, v in change.items() if v is not None})
+        path = tmp_path / "checkpoint.npz"
+        np.savez(path, **edited)
+        with pytest.raises(RunFileError, match=words) as e:
+            load_checkpoint(str(path), len(SCENARIOS), shape)
+        assert str(path) in str(e.value)
+
+
 def test_episodes_add_their_transitions_to_the_counts(monitored, learned_run):
     """After two iterations each scenario's counts hold the learned observations
     plus one per recorded step (no (s, a) reached K, so nothing was rescaled)."""
