@@ -28,8 +28,10 @@ from mjx_standup.verify.repair import repair, repair_many
 SCHEDULES = ({"mode": "delta"}, {"mode": "total"})
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def scenario_arguments(description: str) -> argparse.ArgumentParser:
+    """The options of the sweep-verification benchmarks: model size, scenarios,
+    self-loops, λ, how many run one by one, the JSON file."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--states", type=int, default=54_268)
     ap.add_argument("--scenarios", type=int, default=9)
     ap.add_argument("--self-loop", type=int, default=20, dest="self_loop")
@@ -38,21 +40,27 @@ def main(argv=None):
         "--one-by-one",
         type=int,
         dest="one_by_one",
-        help="repair only the first N scenarios one by one (default: all), once "
-        "to compile and once warm; their results are compared",
+        help="run only the first N scenarios one by one (default: all), once to "
+        "compile and once warm; their results are compared with the batch's",
     )
     ap.add_argument("--out")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def scenario_options(n: int, bound: float) -> list[dict]:
+    """`repair` options of n scenarios: the sweep's schedules in turn, λ."""
+    return [dict(SCHEDULES[g % len(SCHEDULES)], bound=bound) for g in range(n)]
+
+
+def main(argv=None):
+    args = scenario_arguments(__doc__.splitlines()[0]).parse_args(argv)
     t0 = time.perf_counter()
     built = [
         pipe_model(args.states, seed=g, self_loop=args.self_loop)[:2]
         for g in range(args.scenarios)
     ]
     models, weights = [b[0] for b in built], [b[1] for b in built]
-    options = [
-        dict(SCHEDULES[g % len(SCHEDULES)], bound=args.bound)
-        for g in range(args.scenarios)
-    ]
+    options = scenario_options(args.scenarios, args.bound)
     build_s = time.perf_counter() - t0
     print(f"{args.scenarios} models of {models[0].n_states} states built in "
           f"{build_s:.1f} s", flush=True)  # fmt: skip

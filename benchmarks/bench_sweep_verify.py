@@ -18,7 +18,6 @@ cycle through them (each scenario is still checked and repaired on its own).
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import time
@@ -27,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.bench_repair_many import scenario_arguments, scenario_options
 from benchmarks.pipe_dtmc import pipe_counts
 from mjx_standup.learn import counts as M
 from mjx_standup.learn.run import ACTIONS
@@ -35,7 +35,6 @@ from mjx_standup.verify.device import device_model
 from mjx_standup.verify.dtmc import build_choice_model
 from mjx_standup.verify.repair import repair, repair_many
 
-SCHEDULES = ({"mode": "delta"}, {"mode": "total"})
 PRECISION = 1e-6
 
 
@@ -97,20 +96,8 @@ def _same(x, y) -> bool:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--states", type=int, default=54_268)
-    ap.add_argument("--scenarios", type=int, default=9)
+    ap = scenario_arguments(__doc__.splitlines()[0])
     ap.add_argument("--distinct", type=int, default=3)
-    ap.add_argument("--self-loop", type=int, default=20, dest="self_loop")
-    ap.add_argument("--bound", type=float, default=1e-3)
-    ap.add_argument(
-        "--one-by-one",
-        type=int,
-        dest="one_by_one",
-        help="run only the first N scenarios one by one (default: all); their "
-        "results are compared with the batch's",
-    )
-    ap.add_argument("--out")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     distinct = []
@@ -120,10 +107,7 @@ def main(argv=None):
         )
         distinct.append((policy, _table(counts), special))
     scenarios = [distinct[g % len(distinct)] for g in range(args.scenarios)]
-    options = [
-        dict(SCHEDULES[g % len(SCHEDULES)], bound=args.bound)
-        for g in range(args.scenarios)
-    ]
+    options = scenario_options(args.scenarios, args.bound)
     build_s = time.perf_counter() - t0
     print(f"{len(distinct)} learned runs of {args.states} states made in "
           f"{build_s:.1f} s", flush=True)  # fmt: skip

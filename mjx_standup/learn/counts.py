@@ -88,7 +88,7 @@ class Counts:
         size = int(z[f"{prefix}size"])
         if not 0 <= size <= min(cap, key_sa.size):
             raise ValueError(
-                f"counts table {prefix or ''}holds {key_sa.size} rows, says {size} "
+                f"counts table {prefix}holds {key_sa.size} rows, says {size} "
                 f"used of {cap}"
             )
 

@@ -337,8 +337,7 @@ class _Monitor:
                 f"iteration {it + 1}: check and repair {len(todo)} scenarios, batched"
             )
         ts = time.perf_counter()
-        with jax.enable_x64(True):
-            models = [self.device_model(policies[g], counts[g]) for g in todo]
+        models = [self.device_model(policies[g], counts[g]) for g in todo]
         weights = [m.w for m in models]
         precisions = [self.cfgs[g].precision for g in todo]
         before = readings_many(models, weights, precisions)
@@ -465,9 +464,10 @@ def monitor(
     """Monitor every scenario on the learned `run`, writing into `out`.
 
     `verify_batch`: check and repair all scenarios of an iteration as batched
-    device programs (`verify.reach_labels_many`, `verify.repair_many`; same
-    results); None: where JAX runs on an accelerator, since on a CPU a batch costs
-    its slowest member's iterations for every member.
+    device programs (models built on the device, `verify.device`; readings and
+    `verify.repair_many`; same results); None: where JAX runs on an
+    accelerator, since on a CPU a batch costs its slowest member's iterations for
+    every member.
 
     `progress(iteration, scenario, row, reason)` is called after each scenario's
     row (a `store.Row`), `status(text)` when a phase of an iteration starts.

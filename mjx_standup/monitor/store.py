@@ -204,7 +204,7 @@ def load_checkpoint(path, n_scen, shape):
         return int(z["iteration"]), policies, counts, [int(r) for r in z["reasons"]]
     except KeyError as e:
         raise files.RunFileError(path, f"lacks {e.args[0]!r}") from None
+    except files.RunFileError:
+        raise
     except (ValueError, IndexError, TypeError) as e:
-        if isinstance(e, files.RunFileError):
-            raise
         raise files.RunFileError(path, f"does not hold a checkpoint ({e})") from None

@@ -38,12 +38,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel, SpecialStates
+from mjx_standup.verify.dtmc import (
+    UNSAFE_LABELS,
+    ChoiceModel,
+    SpecialStates,
+    label_mask,
+)
 from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
 from mjx_standup.verify.reach import (
     _bucket,
     _check_options,
     _direct_candidate,
+    _grid,
     _solve_problems,
 )
 
@@ -88,15 +94,7 @@ class DeviceModel:
 
     def mask(self, names) -> np.ndarray:
         """Boolean [n_pad] mask of the states carrying any of the labels."""
-        if isinstance(names, str):
-            names = [names]
-        out = np.zeros(self.n_pad, bool)
-        labels = self.labels
-        for name in names:
-            if name not in labels:
-                raise KeyError(f"no label {name!r} (labels: {', '.join(labels)})")
-            out[labels[name]] = True
-        return out
+        return label_mask(self.labels, self.n_pad, names)
 
     def padded(self, sizes) -> DeviceModel:
         """The same model padded to `sizes` = (n_pad, c_pad, e_pad), each at least
@@ -185,7 +183,8 @@ def _support(policy, terminal, reset):
 def _pairs(key_sa, key_next, n, size, far):
     """Per table row: whether it starts its (s, a) pair, and of that pair: its
     number of successors, whether `far` is among them, how many lie before
-    `far`, the pseudo-count estimate's unknown mass and denominator."""
+    `far`, the pseudo-count estimate's unknown mass and denominator, and whether
+    that mass adds an entry of its own (`extra`: unknown > 0, far not observed)."""
     cap = key_sa.shape[0]
     r = jnp.arange(cap)
     used = r < size
@@ -207,7 +206,7 @@ def _pairs(key_sa, key_next, n, size, far):
         used=used,
         first=first,
         distinct=distinct,
-        far_seen=far_seen,
+        extra=(unknown > 0) & ~far_seen,
         before_far=before_far,
         unknown=unknown,
         denom=total + unknown,
@@ -215,15 +214,10 @@ def _pairs(key_sa, key_next, n, size, far):
     )
 
 
-def _row_entries(p, reset, n_actions, key_sa):
-    """Entries the choice of a table row's pair would get (if σ chooses it)."""
-    extra = (p["unknown"] > 0) & ~p["far_seen"]
-    return jnp.where(key_sa % n_actions == reset, 1, p["distinct"] + extra)
-
-
 @partial(jax.jit, static_argnames=("n_actions", "reset"))
 def _plan(policy, key_sa, key_next, n, size, terminal, far, n_actions, reset):
-    """(choices, entries, first bad state or −1, bad table row or −1)."""
+    """(choices, entries, first bad state (S if none), first bad table row
+    (capacity if none))."""
     sup = _support(policy, terminal, reset)
     s_ok = jnp.isfinite(sup) & (sup >= 0) & (sup <= 1 + 1e-12)
     sums = jnp.sum(jnp.where(s_ok, sup, 0.0), axis=1)
@@ -233,8 +227,10 @@ def _plan(policy, key_sa, key_next, n, size, terminal, far, n_actions, reset):
     cap = key_sa.shape[0]
     s, a = key_sa // n_actions, key_sa % n_actions
     rs = jnp.clip(s, 0, policy.shape[0] - 1)
-    chosen = p["first"] & (sup[rs, jnp.clip(a, 0, n_actions - 1)] > 0)
-    more = jnp.where(chosen, _row_entries(p, reset, n_actions, key_sa) - 1, 0)
+    # An observed choice has the pair's entries (and one for the unknown mass)
+    # instead of the one entry of an unobserved or reset choice.
+    chosen = p["first"] & (a != reset) & (sup[rs, jnp.clip(a, 0, n_actions - 1)] > 0)
+    more = jnp.where(chosen, p["distinct"] + p["extra"] - 1, 0)
     # The table must be what learn/ keeps: used rows sorted, unique, n > 0,
     # states and actions in range.
     prev_sa = jnp.concatenate([jnp.full(1, -1, key_sa.dtype), key_sa[:-1]])
@@ -271,7 +267,7 @@ def _build(policy, key_sa, key_next, n, size, terminal, special, n_actions, rese
     at = jnp.minimum(pos, cap - 1)
     observed = real_c & (pos < cap) & (used_keys[at] == key) & (ca != reset)
     p = _pairs(key_sa, key_next, n, size, far)
-    extra = observed & (p["unknown"][at] > 0) & ~p["far_seen"][at]
+    extra = observed & p["extra"][at]
     m = jnp.where(observed, p["distinct"][at] + extra, jnp.where(real_c, 1, 0))
     ends = jnp.cumsum(m)
     # Entry e belongs to the choice whose range [ends − m, ends) holds it.
@@ -397,10 +393,6 @@ def prob01_device(rows, cols, vals, target):
     return no, yes
 
 
-prob01_many = jax.jit(jax.vmap(prob01_device, in_axes=(None, None, None, 0)))
-"""`prob01_device` of several targets [K, n_pad] of one operator."""
-
-
 def graph_sets(model: DeviceModel, w, target: np.ndarray):
     """(no, yes, number of choices with weight > 0) per state [n_states], host
     arrays, for F target ([n_pad] mask) under weights `w`: what `repair` needs
@@ -415,7 +407,7 @@ def graph_sets(model: DeviceModel, w, target: np.ndarray):
     return np.asarray(no)[:n], np.asarray(yes)[:n], np.asarray(support)[:n]
 
 
-_prob01_grid = jax.jit(jax.vmap(jax.vmap(prob01_device, in_axes=(None, None, None, 0))))
+_prob01_grid = jax.jit(_grid(prob01_device, 3, (0,)))  # [model, target, state]
 
 
 def _host_matrix(model: DeviceModel, w):
@@ -453,8 +445,8 @@ def reach_labels_device(
     with jax.enable_x64(True):
         sizes = tuple(max(m.sizes()[j] for m in models) for j in range(3))
         padded = [m.padded(sizes) for m in models]
-        ws = [m.weights(w) for m, w in zip(models, weights)]
-        ws = [jnp.concatenate([w, jnp.zeros(sizes[1] - w.shape[0])]) for w in ws]
+        ws = [p.weights(m.weights(w)[: m.n_choices])
+              for m, p, w in zip(models, padded, weights)]  # fmt: skip
         ops = [m.operator(w) for m, w in zip(padded, ws)]
         args = tuple(jnp.stack([op[j] for op in ops]) for j in range(3))
         targets = np.stack(

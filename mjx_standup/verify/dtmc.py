@@ -46,6 +46,20 @@ class ActionIds:
             raise ValueError(f"action ids {ids} must lie in 0..{self.n - 1}")
 
 
+def label_mask(labels: dict, n: int, names) -> np.ndarray:
+    """Boolean [n] mask of the states carrying any of the labels `names`
+    (KeyError naming an unknown one)."""
+    if isinstance(names, str):
+        names = [names]
+    out = np.zeros(n, bool)
+    for name in names:
+        if name not in labels:
+            known = ", ".join(sorted(labels)) or "none"
+            raise KeyError(f"no label {name!r} (labels: {known})")
+        out[labels[name]] = True
+    return out
+
+
 @dataclass(frozen=True)
 class Dtmc:
     """A sparse DTMC: CSR rows are source states, columns are successors."""
@@ -96,15 +110,7 @@ class Dtmc:
 
     def mask(self, names) -> np.ndarray:
         """Boolean [S] mask of the states carrying any of the labels `names`."""
-        if isinstance(names, str):
-            names = [names]
-        out = np.zeros(self.n_states, bool)
-        for name in names:
-            if name not in self.labels:
-                known = ", ".join(sorted(self.labels)) or "none"
-                raise KeyError(f"no label {name!r} (labels: {known})")
-            out[self.labels[name]] = True
-        return out
+        return label_mask(self.labels, self.n_states, names)
 
     def all_labels(self) -> dict[str, np.ndarray]:
         """Labels with `init` first (as Storm writes them)."""
@@ -154,13 +160,7 @@ class ChoiceModel:
         return int(self.choice_state.size)
 
     def mask(self, names) -> np.ndarray:
-        return Dtmc(
-            np.zeros(self.n_states + 1, np.int64),
-            np.zeros(0, np.int32),
-            np.zeros(0),
-            self.labels,
-            self.init,
-        ).mask(names)
+        return label_mask(self.labels, self.n_states, names)
 
     def dtmc(self, weights: np.ndarray) -> Dtmc:
         """The DTMC of the policy with the given per-choice weights [C].

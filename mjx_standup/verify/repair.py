@@ -19,7 +19,8 @@ of x(init) is ≤ λ ("bound"), when the schedule is exhausted ("schedule"), or 
 `max_sweeps` ("max_sweeps"). Not reaching λ is an outcome, not an error.
 
 The support of σ never changes (mass only moves between actions with σ > 0), so
-the graph precomputation (prob0/prob1) is done once on the host.
+the graph precomputation (prob0/prob1) is done once, before the loop: on the host
+for a ChoiceModel, on the device for a DeviceModel (`verify.device`).
 
 `repair_many` runs the repairs of several models (a sweep's scenarios) as one
 program: the same loop under `jax.vmap`, each model stopping by its own rule.
