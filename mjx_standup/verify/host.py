@@ -103,10 +103,10 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
     The strongly connected components of A, in the reverse topological order
     scipy labels them (checked on every edge, not assumed), order the unknowns so
     that each depends only on earlier ones: with every component a single state
-    the system is triangular and solved by one substitution per right-hand side;
-    with small components it is block triangular and an LU in that order fills
-    in only inside and below the diagonal blocks; otherwise SuperLU picks the
-    order (COLAMD)."""
+    the system is triangular and solved by one substitution (both right-hand
+    sides at once); with small components it is block triangular and an LU in
+    that order fills in only inside and below the diagonal blocks; otherwise
+    SuperLU picks the order (COLAMD)."""
     n = a.shape[0]
     ones = np.ones(n)
     k, label = csgraph.connected_components(a, directed=True, connection="strong")
@@ -120,15 +120,16 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
         p.has_sorted_indices = False
         system = (sp.identity(n, format="csr") - p).tocsr()
         system.sort_indices()
-        cp = c[perm]
+        rhs = np.column_stack([c[perm], ones])
         if k == n:
-            x = spla.spsolve_triangular(system, cp, lower=True)
-            v = spla.spsolve_triangular(system, ones, lower=True)
-            return x[inv], v[inv], "triangular"
+            xv = spla.spsolve_triangular(system, rhs, lower=True)[inv].T.copy()
+            return xv[0], xv[1], "triangular"
         lu = spla.splu(system.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0)
-        return lu.solve(cp)[inv], lu.solve(ones)[inv], "block-lu"
+        xv = lu.solve(rhs)[inv].T.copy()
+        return xv[0], xv[1], "block-lu"
     lu = spla.splu((sp.identity(n, format="csc") - a.tocsc()).tocsc())
-    return lu.solve(c), lu.solve(ones), "lu"
+    xv = lu.solve(np.column_stack([c, ones])).T.copy()
+    return xv[0], xv[1], "lu"
 
 
 def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
