@@ -28,6 +28,7 @@ import numpy as np
 
 from benchmarks.bench_repair_many import scenario_arguments, scenario_options
 from benchmarks.pipe_dtmc import pipe_counts
+from mjx_standup import files
 from mjx_standup.learn import counts as M
 from mjx_standup.learn.run import ACTIONS
 from mjx_standup.monitor.loop import readings_many
@@ -112,21 +113,10 @@ def main(argv=None):
     print(f"{len(distinct)} learned runs of {args.states} states made in "
           f"{build_s:.1f} s", flush=True)  # fmt: skip
     k = args.scenarios if args.one_by_one is None else args.one_by_one
-    runs = {
-        "one_by_one": lambda: one_by_one(scenarios[:k], options[:k]),
-        "batched": lambda: batched(scenarios, options),
-    }
+    runs = [("batched", "first"), ("batched", "warm")]
+    if k:
+        runs += [("one_by_one", "first"), ("one_by_one", "warm")]
     times, results = {}, {}
-    for name, fn in runs.items():
-        if name == "one_by_one" and k == 0:
-            continue
-        for call in ("first", "warm"):
-            t = time.perf_counter()
-            results[name] = fn()
-            times[f"{name}_{call}_s"] = time.perf_counter() - t
-            print(f"{name} {call}: {times[f'{name}_{call}_s']:.2f} s", flush=True)
-    batch = results["batched"]
-    same = [_same(a, b) for a, b in zip(results.get("one_by_one", []), batch)]
     row = dict(
         date=time.strftime("%Y-%m-%d"),
         machine=platform.node(),
@@ -137,23 +127,45 @@ def main(argv=None):
         scenarios=args.scenarios,
         distinct=len(distinct),
         one_by_one=k,
+        make_s=build_s,
+        target_per_scenario_s=1.0,
+    )
+    # Batched first (the number the target is about), then the host's one by
+    # one; the JSON is rewritten after each run, so a call cut short keeps what
+    # it measured.
+    for name, call in runs:
+        t = time.perf_counter()
+        if name == "batched":
+            results[name] = batched(scenarios, options)
+        else:
+            results[name] = one_by_one(scenarios[:k], options[:k])
+        times[f"{name}_{call}_s"] = time.perf_counter() - t
+        print(f"{name} {call}: {times[f'{name}_{call}_s']:.2f} s", flush=True)
+        row.update(_summary(results, times, args.scenarios, k))
+        if args.out:
+            files.write_text(args.out, json.dumps(row, indent=1))
+    print(json.dumps(row))
+
+
+def _summary(results, times, scenarios, k) -> dict:
+    """The row's results and times so far (batched always ran first)."""
+    batch = results["batched"]
+    same = [_same(a, b) for a, b in zip(results.get("one_by_one", []), batch)]
+
+    def per(key, n):  # seconds per scenario of a run, None where it did not run
+        return times[key] / n if key in times else None
+
+    return dict(
         sweeps=[r[2].sweeps for r in batch],
         reasons=[r[2].reason for r in batch],
         total_before=[r[0]["total"] for r in batch],
         total_after=[r[1]["total"] for r in batch],
         same_results=all(same) if same else None,  # None: none compared
-        make_s=build_s,
         **times,
-        per_scenario_batched_warm_s=times["batched_warm_s"] / args.scenarios,
-        per_scenario_one_by_one_warm_s=(
-            times["one_by_one_warm_s"] / k if k else None
-        ),
-        target_per_scenario_s=1.0,
+        per_scenario_batched_first_s=per("batched_first_s", scenarios),
+        per_scenario_batched_warm_s=per("batched_warm_s", scenarios),
+        per_scenario_one_by_one_warm_s=per("one_by_one_warm_s", k),
     )
-    print(json.dumps(row))
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(row, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,10 @@
 #   bash benchmarks/gpu_paper.sh stream  # the paper pipe on MuJoCo C (host cores) and
 #                                    # on MJX streamed; one learning batch
 #                                    # streamed and in lockstep (same seeds)
+#   bash benchmarks/gpu_paper.sh stream1 # its 6-minute form: the pipe on the cores,
+#                                    # one learning batch on MJX and on MuJoCo C
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
-#                                    # the counts, one by one and batched, paper
+#                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
@@ -129,17 +131,23 @@ stream)
     --out runs/gpu/pipe_mjx --json
   ;;
 stream1)
-  # The short form of `stream` for a call of about 4 minutes: the pipe on the
-  # host's cores, one streamed learning batch.
+  # The short form of `stream` for a call of about 6 minutes: the pipe on the
+  # host's cores, one learning batch streamed on MJX, the same batch on MuJoCo C
+  # over the host's cores (the peer, same seed, in its own run directory).
   stage pipe_c 90 $MJX --backend mujoco statespace --preset paper \
     --out runs/gpu/learn --json
+  mkdir -p runs/gpu/learn_c && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
+    runs/gpu/learn_c/ 2>/dev/null
   stage learn_stream 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
     --checkpoint-every 1 --out runs/gpu/learn --json
+  stage learn_c 120 $MJX --backend mujoco learn --preset paper --episodes 4096 \
+    --checkpoint-every 1 --out runs/gpu/learn_c --json
   ;;
 verify)
   # Issue 12, item 4: one sweep iteration's check and repair at paper size
   # (54,268 states) from σ and the counts: 27 scenarios batched with their models
-  # built on the device, one of them also alone on the host's model.
+  # built on the device, then one of them alone on the host's model (the JSON is
+  # rewritten after each run, so a stage cut short keeps the batched numbers).
   n=${VERIFY_SCENARIOS:-27}
   stage sweepverify$n $LIMIT python3 -m benchmarks.bench_sweep_verify \
     --states 54268 --scenarios $n --one-by-one 1 --out runs/gpu/sweep_verify_$n.json
