@@ -26,7 +26,8 @@
 # `sweep` are two calls: make the second within the machine's 30 s idle time, or
 # `sweep` learns a short run first.
 # Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
-# into $OUT/results.tar.gz at the end (also after a stage ran out of time). The run
+# into $OUT/results.tar.gz at the end (also after a stage ran out of time), with
+# issue 12's table of each number against its target in $OUT/table.md. The run
 # directory runs/gpu stays on a warm machine for the next call.
 set -u
 OUT=${OUT:-/tmp/out}
@@ -67,6 +68,10 @@ stage() {
 
 pack() {
   log "pack"
+  # Issue 12's table from whatever this machine's runs left, each row against
+  # its target (benchmarks/paper_table.py).
+  python3 -m benchmarks.paper_table runs/gpu --out runs/gpu/table.json \
+    >"$OUT/table.md" 2>>"$OUT/log.txt"
   tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' --exclude=jax_cache \
     --exclude='checkpoint.npz' --exclude='states.npz' -C runs gpu 2>/dev/null
 }

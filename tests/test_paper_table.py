@@ -1,0 +1,88 @@
+"""benchmarks.paper_table: issue 12's rows from a GPU run directory's files, each
+against its target, computed by hand here from the same synthetic files."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from benchmarks import paper_table as T
+
+
+def _write(path, obj, lines=False):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        if lines:
+            f.write("\n".join(json.dumps(o) for o in obj) + "\n")
+        else:
+            json.dump(obj, f)
+
+
+@pytest.fixture
+def run(tmp_path):
+    r = str(tmp_path / "gpu")
+    _write(f"{r}/bench_sim_float32.json", dict(device="cuda:0", rows=[
+        dict(batch=8192, mjx_physics_steps_s=5e5, mjx_computed_steps_s=6e5,
+             c_physics_steps_s=6e5),
+    ]))  # fmt: skip
+    _write(f"{r}/learn/config.json", dict(
+        preset="paper", backend="mujoco", learn_backend="mjx", learn_device="cuda:0",
+        result=dict(seconds=90.0, states=54268, samples=101920),
+        learn=dict(lockstep=False),
+    ))  # fmt: skip
+    out = dict(goal=1, fallen=1, collided=1, far=1, cap=0, reset=0)
+    _write(f"{r}/learn/metrics.jsonl", [
+        dict(outcomes={k: v * 1024 for k, v in out.items()}, episodes_per_s=40.0),
+        dict(outcomes={k: v * 512 for k, v in out.items()}, episodes_per_s=80.0),
+    ], lines=True)  # fmt: skip
+    _write(f"{r}/sweep/config.json", dict(monitor=dict(iterations=10, episodes=50)))
+    _write(f"{r}/sweep/a/iterations.jsonl", [
+        dict(iteration=0, seconds=30.0), dict(iteration=1, seconds=20.0, stop="bound"),
+    ], lines=True)  # fmt: skip
+    _write(f"{r}/sweep/b/iterations.jsonl", [
+        dict(iteration=0, seconds=31.0), dict(iteration=1, seconds=21.0),
+    ], lines=True)  # fmt: skip
+    _write(f"{r}/sweep_verify_9.json", dict(
+        states=54268, scenarios=9, per_scenario_batched_first_s=4.0,
+        per_scenario_batched_warm_s=None, same_results=None,
+    ))  # fmt: skip
+    return r
+
+
+def test_each_row_against_its_target(run):
+    rows = {r["row"]: r for r in T.table(run)}
+    phys = rows["MJX physics steps/s, scripted stand-up, batch 8192, float32"]
+    # target max(3M, 10 × 600K) = 6M against 500K: 12× short
+    assert phys["target"] == 6e6 and not phys["met"] and phys["gap"] == 12.0
+    pipe = rows["statespace --preset paper (mujoco)"]
+    assert pipe["today"] == 90.0 and pipe["gap"] == 1.5 and not pipe["met"]
+    learn = rows["learn --preset paper (mjx)"]
+    # 4,096 + 2,048 episodes in 4096/40 + 2048/80 = 128 s
+    assert learn["episodes"] == 6144 and learn["today"] == pytest.approx(48.0)
+    assert learn["projected_100k_s"] == pytest.approx(100_000 / 48.0)
+    sweep = rows["sweep, 2 scenarios × 10 iterations × 50 episodes (projected)"]
+    # the slower scenario's seconds per iteration: 31 + 21, then 8 more at 26 s
+    assert sweep["measured_s"] == 52.0 and sweep["today"] == pytest.approx(260.0)
+    assert sweep["met"] and sweep["scenarios_stopped"] == 1
+    verify = rows["check + repair per scenario-iteration, 54268 states, 9 scenarios "
+                  "batched"]  # fmt: skip
+    assert verify["today"] == 4.0 and not verify["warm"] and verify["gap"] == 4.0
+
+
+def test_missing_files_read_not_measured_and_the_cli_writes_json(run, tmp_path):
+    os.remove(f"{run}/sweep_verify_9.json")
+    _write(f"{run}/sweep_verify_27.json", dict(states=54268, scenarios=27))
+    out = str(tmp_path / "table.json")
+    assert T.main([run, "--out", out]) == 0
+    rows = json.load(open(out))["rows"]
+    v = [r for r in rows if r["row"].startswith("check + repair")]
+    assert len(v) == 1 and v[0]["today"] is None and v[0]["note"] == "not measured"
+    assert "not measured" in T.markdown(rows)
+
+
+def test_a_missing_directory_is_one_line_and_exit_2(tmp_path, capsys):
+    assert T.main([str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a directory" in err[0]
