@@ -139,7 +139,7 @@ stream1)
   # The short form of `stream` for a call of about 6 minutes: the pipe on the
   # host's cores, one learning batch streamed on MJX, the same batch on MuJoCo C
   # over the host's cores (the peer, same seed, in its own run directory).
-  stage pipe_c 90 $MJX --backend mujoco statespace --preset paper \
+  stage pipe_c 120 $MJX --backend mujoco statespace --preset paper \
     --out runs/gpu/learn --json
   mkdir -p runs/gpu/learn_c && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
     runs/gpu/learn_c/ 2>/dev/null
