@@ -108,12 +108,14 @@ def _runs(run: str) -> list[str]:
 
 
 def pipe_rows(run: str) -> list[dict]:
-    out = []
+    out, seen = [], set()
     for d in _runs(run):
         cfg = _load(os.path.join(d, "config.json")) or {}
         res = cfg.get("result")
-        if not isinstance(res, dict):
+        # a pipe copied into another run directory (its learning peer) once
+        if not isinstance(res, dict) or (cfg.get("date"), res.get("seconds")) in seen:
             continue
+        seen.add((cfg.get("date"), res.get("seconds")))
         out.append(_row(
             f"statespace --preset {cfg.get('preset', '?')} ({cfg.get('backend', '?')})",
             res.get("seconds"), "s", PIPE_TARGET_S, False,

@@ -37,6 +37,12 @@ def run(tmp_path):
         dict(outcomes={k: v * 1024 for k, v in out.items()}, episodes_per_s=40.0),
         dict(outcomes={k: v * 512 for k, v in out.items()}, episodes_per_s=80.0),
     ], lines=True)  # fmt: skip
+    # the learning peer on MuJoCo C: the same pipe's config copied, its own metrics
+    peer = json.load(open(f"{r}/learn/config.json")) | dict(learn_backend="mujoco")
+    _write(f"{r}/learn_c/config.json", peer)
+    _write(f"{r}/learn_c/metrics.jsonl", [
+        dict(outcomes={k: v * 1024 for k, v in out.items()}, episodes_per_s=160.0),
+    ], lines=True)  # fmt: skip
     _write(f"{r}/sweep/config.json", dict(monitor=dict(iterations=10, episodes=50)))
     _write(f"{r}/sweep/a/iterations.jsonl", [
         dict(iteration=0, seconds=30.0), dict(iteration=1, seconds=20.0, stop="bound"),
@@ -56,6 +62,10 @@ def test_each_row_against_its_target(run):
     phys = rows["MJX physics steps/s, scripted stand-up, batch 8192, float32"]
     # target max(3M, 10 × 600K) = 6M against 500K: 12× short
     assert phys["target"] == 6e6 and not phys["met"] and phys["gap"] == 12.0
+    assert [k for k in rows if k.startswith("statespace")] == [
+        "statespace --preset paper (mujoco)"  # once, though two runs hold its config
+    ]
+    assert rows["learn --preset paper (mujoco)"]["today"] == 160.0
     pipe = rows["statespace --preset paper (mujoco)"]
     assert pipe["today"] == 90.0 and pipe["gap"] == 1.5 and not pipe["met"]
     learn = rows["learn --preset paper (mjx)"]
