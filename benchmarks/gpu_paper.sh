@@ -66,6 +66,11 @@ stage() {
   log "end $name: rc $? after $(($(date +%s) - t0)) s"
 }
 
+# The flag that continues what a call cut off left in a run directory (on a
+# machine that stayed warm): a statespace's parts, a learning run's checkpoint.
+pipe_resume() { [ -f "$1/pipe_parts.npz" ] && echo --resume; }
+learn_resume() { [ -f "$1/checkpoint.npz" ] && echo --resume; }
+
 pack() {
   log "pack"
   # Issue 12's table from whatever this machine's runs left, each row against
@@ -83,9 +88,10 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
 
 case ${1:-learn} in
 learn)
-  stage statespace 330 $MJX statespace --preset paper --out runs/gpu/learn --json
+  [ -f runs/gpu/learn/states.npz ] || stage statespace 330 $MJX statespace \
+    --preset paper --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   stage learn 600 $MJX learn --preset paper --checkpoint-every 2 \
-    --out runs/gpu/learn --json
+    --out runs/gpu/learn --json $(learn_resume runs/gpu/learn)
   ;;
 bench)
   stage reliability 90 python3 -m benchmarks.standup_reliability --robots 1024 \

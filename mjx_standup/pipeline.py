@@ -24,6 +24,8 @@ import time
 
 from mjx_standup import files, presets
 
+PIPE_PARTS = "pipe_parts.npz"  # a statespace call's finished parts, until it ends
+
 
 class PipelineError(ValueError):
     """A stage that cannot run as asked (one line for the CLI)."""
@@ -46,13 +48,18 @@ def statespace(
     *,
     preset: str | None = None,
     force: bool = False,
+    resume: bool = False,
     env=None,
     progress=None,
     announce=None,
 ) -> dict:
     """The pipe state space (`learn.pipe.PipeConfig`) into run/states.npz and
     run/config.json; returns the result summary. `announce(text)` is told what
-    runs on what before the work starts."""
+    runs on what before the work starts.
+
+    While it runs, run/pipe_parts.npz keeps the parts already played; `resume`
+    continues from it (the same pipe as one uninterrupted call), otherwise a
+    left-over parts file is discarded. It is removed once the pipe is saved."""
     from mjx_standup.learn import pipe
 
     try:
@@ -88,13 +95,22 @@ def statespace(
         device=_device(env),
         date=time.strftime("%Y-%m-%d %H:%M:%S"),
     )
+    parts = os.path.join(run, PIPE_PARTS)
+    if not resume and os.path.exists(parts):
+        os.remove(parts)
+    try:
+        resumed = len(pipe.open_parts(cfg, env, parts, resume).done)
+    except (pipe.ResumeError, files.RunFileError) as e:
+        raise PipelineError(str(e)) from None
     if announce is not None:
+        if resumed:
+            announce(f"resuming: {resumed} part(s) from {parts}")
         announce(
             f"pipe '{preset or 'custom'}': {cfg.prefixes} prefixes x "
             f"{len(cfg.action_ids())} actions x {cfg.repetitions} repetitions "
             f"on {config['device']}"
         )
-    result = pipe.generate(cfg, env, progress=progress)
+    result = pipe.generate(cfg, env, progress=progress, parts=parts, resume=resume)
     pipe.save(result, states)
     config["result"] = dict(
         states=result.n_states,
@@ -104,6 +120,8 @@ def statespace(
         seconds=result.seconds,
     )
     files.write_text(os.path.join(run, "config.json"), json.dumps(config, indent=1))
+    if os.path.exists(parts):
+        os.remove(parts)
     return config["result"]
 
 

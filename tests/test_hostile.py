@@ -156,9 +156,25 @@ def nothing(root):
     pass
 
 
+def pipe_parts(data: bytes | None = None):
+    """RUN/pipe_parts.npz of an interrupted statespace call: `data`, or parts of
+    a pipe with other settings."""
+
+    def f(root):
+        (root / "pipe").mkdir()
+        p = root / "pipe/pipe_parts.npz"
+        if data is not None:
+            p.write_bytes(data)
+        else:
+            np.savez(p, key=np.array('{"pipe": "other"}'), seconds=np.array(1.0))
+
+    return f
+
+
 RUN, MON = "{root}/run", "{root}/mon"
 REPAIR = ["repair", RUN]
 RESUME = ["learn", "--out", RUN, "--resume"]
+PIPE_RESUME = ["statespace", "--out", "{root}/pipe", "--resume", "--prefixes", "2"]
 CASES = [
     # (id, corruption, argv, words expected in the one line)
     ("q-truncated", truncate("run/q.npy"), REPAIR, ["q.npy"]),
@@ -180,6 +196,8 @@ CASES = [
     ("ckpt-rows-cut", checkpoint(key_sa=lambda a: a[:-1]), RESUME, ["key_sa", "rows"]),
     ("ckpt-capacity", checkpoint(capacity=np.int64(7)), RESUME, ["capacity"]),
     ("config-garbage", write("run/config.json", "{oops"), RESUME, ["config.json"]),
+    ("pipe-parts-foreign", pipe_parts(), PIPE_RESUME, ["another pipe", "--resume"]),
+    ("pipe-parts-garbled", pipe_parts(b"PK\x03oops"), PIPE_RESUME, ["pipe_parts.npz"]),
     ("resume-changed", nothing, RESUME + ["--episodes", "999"], ["episodes"]),
     (
         "learn-over-results",

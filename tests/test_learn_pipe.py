@@ -1,6 +1,8 @@
 """Pipe generation on a tiny preset: deterministic for a seed, every kept sample in
 the table, special ids last, the files round-trip."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -93,3 +95,73 @@ def test_cli_knows_every_preset_and_imports_no_simulator():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "False", out.stderr
+
+
+class _Stop(Exception):
+    pass
+
+
+def _interrupted(env, parts, at_prefix=0):
+    """A generation of CFG into `parts`, stopped after prefix `at_prefix`."""
+
+    def stop(t, c, n):
+        if t == at_prefix:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        pipe.generate(CFG, env, stop, parts=parts)
+
+
+def test_an_interrupted_pipe_resumes_to_the_same_states(
+    env, built, tmp_path, monkeypatch
+):
+    from mjx_standup.sim import cpu_batch
+
+    parts = tmp_path / "pipe_parts.npz"
+    _interrupted(env, parts)
+    with np.load(parts, allow_pickle=False) as z:
+        assert sorted(z.files) == ["key", "part0_0", "seconds"]
+    steps = []
+    real = cpu_batch.CpuBatch.step
+
+    def counted(self, *args, **kwargs):
+        steps.append(1)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(cpu_batch.CpuBatch, "step", counted)
+    again = pipe.generate(CFG, env, parts=parts, resume=True)
+    # the lead robots' one prefix action and prefix 1's branches: prefix 0's
+    # branches came from the file (an uninterrupted call steps 3 times)
+    assert len(steps) == 2
+    np.testing.assert_array_equal(again.raw, built.raw)
+    np.testing.assert_array_equal(
+        np.asarray(again.table.vectors), np.asarray(built.table.vectors)
+    )
+    assert again.samples == built.samples and again.kept == built.kept
+
+
+def test_parts_of_another_pipe_are_refused(env, tmp_path):
+    parts = tmp_path / "pipe_parts.npz"
+    _interrupted(env, parts)
+    other = pipe.PipeConfig(**{**CFG.__dict__, "seed": CFG.seed + 1})
+    with pytest.raises(pipe.ResumeError, match="another pipe"):
+        pipe.generate(other, env, parts=parts, resume=True)
+
+
+def test_statespace_resumes_and_removes_its_parts(env, built, tmp_path):
+    from mjx_standup import pipeline
+
+    run = tmp_path / "run"
+    run.mkdir()
+    _interrupted(env, run / pipeline.PIPE_PARTS)
+    with pytest.raises(pipeline.PipelineError, match="another pipe"):
+        pipeline.statespace(str(run), dataclasses.replace(CFG, seed=9), env=env,
+                            resume=True)  # fmt: skip
+    assert (run / pipeline.PIPE_PARTS).exists()  # a refused resume keeps them
+    out = pipeline.statespace(str(run), CFG, env=env, resume=True)
+    assert not (run / pipeline.PIPE_PARTS).exists()
+    table, _, _ = pipe.load(run / "states.npz")
+    assert out["states"] == int(table.n) == int(built.table.n)
+    np.testing.assert_array_equal(
+        np.asarray(table.vectors), np.asarray(built.table.vectors)
+    )

@@ -1,7 +1,8 @@
 """`mjx-standup statespace` and `mjx-standup learn`: the learn/ half on a run directory.
 
 `statespace` writes RUN/config.json (the full pipe config, the seed, the versions)
-and RUN/states.npz; an existing states.npz is never overwritten without --force.
+and RUN/states.npz; an existing states.npz is never overwritten without --force,
+and an interrupted call continues with --resume (RUN/pipe_parts.npz).
 `learn` runs batched Q-learning in RUN (learn/run.py lists its files), with a
 progress line per batch and a summary; an interrupted run continues with --resume.
 The work is `pipeline.statespace` and `pipeline.learn`.
@@ -90,6 +91,7 @@ def cmd_statespace(args) -> int:
         cfg,
         preset=args.preset,
         force=args.force,
+        resume=args.resume,
         progress=pipe_progress(cfg.prefixes),
         announce=_announce,
     )
@@ -184,6 +186,12 @@ def add_commands(sub) -> None:
         "stored state (the reference: far wins)",
     )
     s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted call from the parts it left in "
+        "RUN/pipe_parts.npz (same options; without: start afresh)",
+    )
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_statespace)
 

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
+import os
 import time
 
 import jax
@@ -108,19 +110,88 @@ def _perturbations(cfg: PipeConfig):
     return keys, dataclasses.replace(params, friction_scale=fric)
 
 
-def generate(cfg: PipeConfig, env: StandupEnv | None = None, progress=None) -> Pipe:
-    """Build the pipe state space for `cfg` (deterministic for cfg.seed)."""
+class ResumeError(ValueError):
+    """A parts file that does not belong to this generation (one line)."""
+
+
+class _Parts:
+    """The finished parts of a pipe generation, kept in one NPZ at `path` that is
+    rewritten atomically after every part: an interrupted generation resumes at
+    the first part not written, with the same result, since every part is
+    deterministic for the configuration (`key`: pipe config, backend, motion,
+    floats, part layout; a file made with another key is refused). `path` None:
+    nothing is kept."""
+
+    def __init__(self, path, key: dict, resume: bool):
+        self.path, self.key = path, json.dumps(key, sort_keys=True)
+        self.done: dict[int, list[np.ndarray]] = {}
+        self.seconds = 0.0  # of earlier calls
+        self.t0 = time.perf_counter()
+        if path is None or not resume or not os.path.exists(path):
+            return
+        z = files.load_npz(path, required=("key", "seconds"))
+        if str(z["key"]) != self.key:
+            raise ResumeError(
+                f"{path} holds the parts of another pipe (other settings, backend "
+                "or floats); run without --resume to start afresh"
+            )
+        self.seconds = float(z["seconds"])
+        for name in sorted(k for k in z if k.startswith("part")):
+            c, i = (int(x) for x in name[4:].split("_"))
+            self.done.setdefault(c, []).append((i, z[name]))
+        self.done = {c: [a for _, a in sorted(v)] for c, v in self.done.items()}
+
+    def elapsed(self) -> float:
+        return self.seconds + time.perf_counter() - self.t0
+
+    def put(self, c: int, arrays) -> None:
+        self.done[c] = [np.asarray(a) for a in arrays]
+        if self.path is None:
+            return
+        out = {f"part{k}_{i}": a for k, v in self.done.items() for i, a in enumerate(v)}
+        files.save_npz(
+            self.path, key=np.array(self.key), seconds=np.array(self.elapsed()), **out
+        )
+
+
+def open_parts(cfg: PipeConfig, env, parts, resume: bool) -> _Parts:
+    """The parts store of a generation of `cfg` on `env` (ResumeError or
+    files.RunFileError, before any simulation, for a file it cannot resume)."""
+    key = dict(
+        pipe=dataclasses.asdict(cfg),
+        backend=getattr(env, "backend", "mjx"),
+        motion=env.motion.to_dict(),
+        x64=bool(jax.config.jax_enable_x64),
+        devices=shard.count(),
+    )
+    return _Parts(None if parts is None else os.fspath(parts), key, resume)
+
+
+def generate(
+    cfg: PipeConfig,
+    env: StandupEnv | None = None,
+    progress=None,
+    *,
+    parts: str | os.PathLike | None = None,
+    resume: bool = False,
+) -> Pipe:
+    """Build the pipe state space for `cfg` (deterministic for cfg.seed).
+
+    `parts`: a file that keeps each finished part (MJX: 4 × chunk branches;
+    MuJoCo C: one prefix length) as it is done; with `resume`, the parts found in
+    it are not played again (ResumeError if it was made for another pipe). The
+    caller removes it once the pipe is saved."""
     cfg.validate()
-    t0 = time.perf_counter()
     if env is None:
         from mjx_standup.sim.cpu_batch import make_env
 
         env = make_env()
+    done = open_parts(cfg, env, parts, resume)
     if getattr(env, "backend", "mjx") == "mujoco":
-        init_obs, obs_out, keep_out = _samples_c(cfg, env, progress)
-        return _build(cfg, env, init_obs, obs_out, keep_out, t0)
-    init_obs, obs_out, keep_out = _samples_stream(cfg, env, progress)
-    return _build(cfg, env, init_obs, obs_out, keep_out, t0)
+        init_obs, obs_out, keep_out = _samples_c(cfg, env, progress, done)
+    else:
+        init_obs, obs_out, keep_out = _samples_stream(cfg, env, progress, done)
+    return _build(cfg, env, init_obs, obs_out, keep_out, done.elapsed)
 
 
 def _lead(cfg: PipeConfig, env, size: int):
@@ -137,7 +208,7 @@ def _lead(cfg: PipeConfig, env, size: int):
     return step, state, params, init_obs
 
 
-def _samples_stream(cfg: PipeConfig, env, progress):
+def _samples_stream(cfg: PipeConfig, env, progress, done: _Parts):
     """The branch samples on MJX without lockstep: the R repetition robots play the
     scripted prefixes in a batch of their own (padded to the device count),
     keeping the state after every prefix; then the P × R × A single actions stream
@@ -166,18 +237,15 @@ def _samples_stream(cfg: PipeConfig, env, progress):
     act_of = np.concatenate([act_of, np.full(pad, C.RESET_ACTION)])
     fn = _branch_fn(env, slots // shard.count(), shard.mesh())
     starts, params = shard.put_replicated((starts, params))
-    outs = []
     for c in range(n_parts):
         sel = slice(c * part, (c + 1) * part)
-        jobs = (jnp.asarray(x[sel], jnp.int32) for x in (t_of, rep_of, act_of))
-        outs.append(
-            [
-                shard.to_host(x)
-                for x in fn(starts, params, *shard.put_batch(tuple(jobs)))
-            ]
-        )
+        if c not in done.done:
+            jobs = (jnp.asarray(x[sel], jnp.int32) for x in (t_of, rep_of, act_of))
+            out = fn(starts, params, *shard.put_batch(tuple(jobs)))
+            done.put(c, [shard.to_host(x) for x in out])
         if progress is not None:
             progress(int(t_of[min(sel.stop, rows) - 1]), c, n_parts)
+    outs = [done.done[c] for c in range(n_parts)]
     obs, outcome, live = (np.concatenate(x)[:rows] for x in zip(*outs))
     keep = _keep(live, outcome)
     t_of = t_of[:rows]
@@ -268,11 +336,12 @@ def _keep(live, oc):
     return live & (oc != task.FALLEN) & (oc != task.COLLIDED) & (oc != task.UNSTABLE)
 
 
-def _samples_c(cfg: PipeConfig, env, progress):
+def _samples_c(cfg: PipeConfig, env, progress, done: _Parts):
     """The branch samples on the MuJoCo C backend (`sim.cpu_batch.CpuEnv`): the
     repetition robots play the prefix in one batch; for each prefix length, a
     batch of repetitions × actions robots copies their states and takes one
-    action each. Same keys, perturbations and rules as the MJX path."""
+    action each. Same keys, perturbations and rules as the MJX path. A resumed
+    generation replays the prefix (10 robots) but not the branches it has."""
     from mjx_standup.sim.env import initial_noise
 
     keys, params = _perturbations(cfg)
@@ -286,21 +355,21 @@ def _samples_c(cfg: PipeConfig, env, progress):
     rep_of = np.repeat(np.arange(r), actions.size)
     act_of = np.tile(actions, r)
     branch = env.batch(rep_of.size, friction=fric[rep_of])
-    obs_out, keep_out = [], []
     for t in range(cfg.prefixes):
         if t > 0:
             lead.step(np.full(r, SCRIPTED[t - 1]))
-        branch.copy_from(lead, rep_of)
-        live = branch.outcome == task.RUNNING
-        oc = branch.step(act_of)
-        obs_out.append(branch.obs()[_keep(live, oc)])
-        keep_out.append(rep_of.size)
+        if t not in done.done:
+            branch.copy_from(lead, rep_of)
+            live = branch.outcome == task.RUNNING
+            oc = branch.step(act_of)
+            done.put(t, [branch.obs()[_keep(live, oc)]])
         if progress is not None:
             progress(t, 0, 1)
-    return init_obs, obs_out, keep_out
+    obs_out = [done.done[t][0] for t in range(cfg.prefixes)]
+    return init_obs, obs_out, [rep_of.size] * cfg.prefixes
 
 
-def _build(cfg, env, init_obs, obs_out, keep_out, t0) -> Pipe:
+def _build(cfg, env, init_obs, obs_out, keep_out, elapsed) -> Pipe:
     samples = np.concatenate([init_obs[None]] + obs_out).astype(np.float64)
     kept = samples.shape[0] - 1
     goal_obs = _goal_observation(env.motion)
@@ -326,7 +395,7 @@ def _build(cfg, env, init_obs, obs_out, keep_out, t0) -> Pipe:
         init=0,
         samples=sum(keep_out),
         kept=kept,
-        seconds=time.perf_counter() - t0,
+        seconds=elapsed(),  # this call and those it resumed
         raw=samples,
     )
 

@@ -288,9 +288,7 @@ def _build(policy, key_sa, key_next, n, size, terminal, special, n_actions, rese
         unknown,
         p["nf"][row] / denom + jnp.where(nx_row == far, unknown, 0.0),
     )
-    fixed_next = jnp.where(
-        ca[cc] == reset, jnp.where(cs[cc] == goal, goal, init), far
-    )
+    fixed_next = jnp.where(ca[cc] == reset, jnp.where(cs[cc] == goal, goal, init), far)
     ob = observed[cc]
     ec = jnp.where(real_e, cc, c_pad - 1).astype(jnp.int32)
     en = jnp.where(real_e, jnp.where(ob, obs_next, fixed_next), n_pad - 1)
