@@ -14,13 +14,14 @@ def _reachable(adj_t: sp.csr_matrix, seeds: np.ndarray) -> np.ndarray:
     n = adj_t.shape[0]
     if not seeds.any():
         return np.zeros(n, bool)
-    # A super-source n with edges to every seed; BFS over the reversed graph.
+    # A super-source n with edges to every seed; BFS over the reversed graph. The
+    # extra row is appended to the CSR arrays directly (no column has entries in
+    # n), one matrix built instead of a stack of them.
     seed_ids = np.flatnonzero(seeds)
-    extra = sp.csr_matrix(
-        (np.ones(seed_ids.size), (np.zeros(seed_ids.size, int), seed_ids)),
-        shape=(1, n + 1),
-    )
-    g = sp.vstack([sp.hstack([adj_t, sp.csr_matrix((n, 1))]), extra]).tocsr()
+    nnz = adj_t.indptr[-1]
+    indptr = np.append(adj_t.indptr, nnz + seed_ids.size)
+    indices = np.concatenate([adj_t.indices[:nnz], seed_ids]).astype(indptr.dtype)
+    g = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(n + 1, n + 1))
     order = csgraph.breadth_first_order(g, n, directed=True, return_predecessors=False)
     out = np.zeros(n + 1, bool)
     out[order] = True

@@ -115,11 +115,13 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
         perm = np.argsort(label, kind="stable")
         inv = np.empty(n, np.int64)
         inv[perm] = np.arange(n)
-        p = a[perm]
-        p.indices = inv[p.indices].astype(p.indices.dtype)
-        p.has_sorted_indices = False
-        system = (sp.identity(n, format="csr") - p).tocsr()
-        system.sort_indices()
+        # I − A with rows and columns renumbered by inv, built in one go (the
+        # conversion sums a self-loop into the diagonal and sorts each row).
+        diag = np.arange(n)
+        rows = np.concatenate([inv[np.repeat(diag, np.diff(a.indptr))], diag])
+        cols = np.concatenate([inv[a.indices], diag])
+        vals = np.concatenate([-a.data, ones])
+        system = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
         rhs = np.column_stack([c[perm], ones])
         if k == n:
             xv = spla.spsolve_triangular(system, rhs, lower=True)[inv].T.copy()
