@@ -5,7 +5,8 @@ built by stormpy and written as DRN (mjx_standup.verify.explicit.write_drn). The
 in one run on one machine, for every label of the model (P=? [F label]):
 - Storm: a fresh process parses the DRN (`build_model_from_drn`) and checks every
   property (default engine), timed from the start of parsing to the answers;
-- ours in-process: `verify.check.check_file` (parse + certified host solve);
+- ours in-process: `verify.check.check_file` (parse + certified host solve; its
+  imports done before the clock starts, as Storm's process imports stormpy first);
 - ours end to end: `mjx-standup check FILE.drn --json` as a new process (wall
   time from the start, imports included), and `import stormpy` likewise.
 The answers are compared within our certified bound plus Storm's precision.
@@ -132,6 +133,9 @@ def run_ours_cli(path):
 
 
 def run_ours_inprocess(path):
+    # What check_file imports on its first call, imported before the clock starts
+    # (Storm's parse+check does not count `import stormpy` either).
+    import mjx_standup.verify.pctl  # noqa: F401
     from mjx_standup.verify.check import check_file
 
     t0 = time.perf_counter()
