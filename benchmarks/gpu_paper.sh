@@ -27,7 +27,9 @@
 # `sweep` learns a short run first.
 # Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
 # into $OUT/results.tar.gz at the end (also after a stage ran out of time), with
-# issue 12's table of each number against its target in $OUT/table.md. The run
+# issue 12's table of each number against its target in $OUT/table.md, and the
+# small files a later call can resume from in $OUT/resume (copied back into
+# runs/gpu and carried, a new machine skips a pipe that is done or half done). The run
 # directory runs/gpu stays on a warm machine for the next call.
 set -u
 OUT=${OUT:-/tmp/out}
@@ -79,6 +81,14 @@ pack() {
     >"$OUT/table.md" 2>>"$OUT/log.txt"
   tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' --exclude=jax_cache \
     --exclude='checkpoint.npz' --exclude='states.npz' -C runs gpu 2>/dev/null
+  # What a call on another machine can go on from, if small: a pipe's states or
+  # the parts of one cut off. Copy $OUT/resume to runs/gpu here and carry it.
+  local f rel
+  for f in runs/gpu/*/states.npz runs/gpu/*/pipe_parts.npz runs/gpu/*/config.json; do
+    [ -f "$f" ] && [ "$(stat -c %s "$f")" -lt 20000000 ] || continue
+    rel=${f#runs/gpu/}
+    mkdir -p "$OUT/resume/$(dirname "$rel")" && cp "$f" "$OUT/resume/$rel"
+  done
 }
 trap pack EXIT
 
@@ -145,8 +155,8 @@ stream1)
   # The short form of `stream` for a call of about 6 minutes: the pipe on the
   # host's cores, one learning batch streamed on MJX, the same batch on MuJoCo C
   # over the host's cores (the peer, same seed, in its own run directory).
-  stage pipe_c 120 $MJX --backend mujoco statespace --preset paper \
-    --out runs/gpu/learn --json
+  [ -f runs/gpu/learn/states.npz ] || stage pipe_c 120 $MJX --backend mujoco \
+    statespace --preset paper --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   mkdir -p runs/gpu/learn_c && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
     runs/gpu/learn_c/ 2>/dev/null
   stage learn_stream 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
