@@ -94,7 +94,7 @@ def run(args, ids, env):
             counts_capacity=1 << 22,
         )
         q = jnp.full((int(table.n), C.N_ACTIONS), 10.0, jnp.float32)
-        counts = M.Counts.empty(lc.counts_capacity)
+        counts = M.Counts.start(lc.counts_capacity)  # as `learn` does
         key = jax.random.PRNGKey(0)
         t0 = time.perf_counter()
         q, counts, *_ = loop.learn_batch(env, lc, key, q, counts, table, grid, 0)

@@ -194,7 +194,7 @@ CASES = [
     ("ckpt-batch-past-end", checkpoint(batch=np.int64(99)), RESUME, ["batch"]),
     ("ckpt-truncated", truncate("run/checkpoint.npz"), RESUME, ["checkpoint.npz"]),
     ("ckpt-rows-cut", checkpoint(key_sa=lambda a: a[:-1]), RESUME, ["key_sa", "rows"]),
-    ("ckpt-capacity", checkpoint(capacity=np.int64(7)), RESUME, ["capacity"]),
+    ("ckpt-capacity", checkpoint(capacity=np.int64(1 << 40)), RESUME, ["capacity"]),
     ("config-garbage", write("run/config.json", "{oops"), RESUME, ["config.json"]),
     ("pipe-parts-foreign", pipe_parts(), PIPE_RESUME, ["another pipe", "--resume"]),
     ("pipe-parts-garbled", pipe_parts(b"PK\x03oops"), PIPE_RESUME, ["pipe_parts.npz"]),

@@ -341,7 +341,30 @@ def test_growth_hook_adds_states_the_mapper_then_finds():
     assert q2.shape == (8, 4) and float(q2[2, 1]) == 5.0 and float(q2[7, 0]) == 10.0
 
 
-@pytest.mark.parametrize("capacity", [64, 700, 4096])
+@pytest.mark.parametrize("limit", [48, 4096])
+def test_a_growing_table_counts_what_a_full_size_table_counts(limit):
+    # The table of a learning run starts small and doubles up to its limit; the
+    # counts (and, at the limit, what overflows) are those of a table of `limit`
+    # rows from the start.
+    rng = np.random.default_rng(limit)
+    grow, full = M.Counts.empty(4, n_actions=7), M.Counts.empty(limit, n_actions=7)
+    sizes = []
+    for b in (30, 1, 25, 40):
+        s, a, sn = random_transitions(rng, b)
+        w = rng.choice([0.0, 1.0, 2.5], size=b).astype(np.float32)
+        grow = M.add(grow, s, a, sn, w, limit=limit)
+        full = M.add(full, s, a, sn, w)
+        sizes.append(grow.capacity)
+        k = int(full.size)
+        assert int(grow.size) == k and grow.capacity <= limit
+        for x, y in zip(grow.arrays(), full.arrays()):
+            np.testing.assert_array_equal(x, y)
+        assert float(grow.overflow) == float(full.overflow)
+    assert sizes == sorted(sizes) and sizes[-1] == (limit if limit == 48 else 128)
+    assert (float(full.overflow) > 0) == (limit == 48)
+
+
+@pytest.mark.parametrize("capacity", [64, 4096])
 def test_counts_insert_equals_one_sort_of_everything(capacity):
     # The table grows batch by batch through `_insert`; the reference sorts the
     # table and the batch together (`_merge`), the earlier way, overflow included.

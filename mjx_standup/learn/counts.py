@@ -5,6 +5,10 @@ big, and almost all zeros). We keep only the observed triples, as a fixed-capaci
 table sorted by (s·A + a, s'): `key_sa` [C] int32, `key_next` [C] int32 and `n` [C]
 float32, with `size` used rows. Memory is 12 bytes a row, stated by the capacity
 (`Counts.nbytes`): 2^22 rows = 48 MiB hold every transition a paper-scale run sees.
+A learning run's table starts at 2^16 rows and doubles as it fills, up to its
+configured capacity (`Counts.start`, `add(..., limit=)`): the same counts, at the
+cost of the rows in use (at 2^22 rows an add took 0.09 s on a 2-core CPU whatever
+the batch, which made small batches on MuJoCo C half counting).
 
 Adding a batch of transitions is one jitted program: the batch is sorted by the two
 keys and its equal keys summed (`segment_sum`), then inserted into the sorted table
@@ -30,6 +34,9 @@ import numpy as np
 
 EMPTY = np.iinfo(np.int32).max  # key of an unused row: sorts last
 RESCALE_K = 1000.0
+# Rows a growing table starts with (`Counts.start`); `add(..., limit=L)` doubles
+# it as needed, up to L.
+START_CAPACITY = 1 << 16
 
 
 @jax.tree_util.register_dataclass
@@ -63,6 +70,30 @@ class Counts:
             size=jnp.int32(0),
             overflow=jnp.float32(0),
             n_actions=n_actions,
+        )
+
+    @classmethod
+    def start(cls, limit: int, n_actions: int = 730) -> Counts:
+        """An empty table that `add(..., limit=limit)` grows as it fills: what a
+        learning run keeps, at most `limit` rows."""
+        return cls.empty(min(limit, START_CAPACITY), n_actions)
+
+    def grown(self, capacity: int) -> Counts:
+        """The same table with room for `capacity` rows (≥ the current)."""
+        extra = capacity - self.capacity
+        if extra < 0:
+            raise ValueError(f"cannot shrink a table of {self.capacity} rows")
+        if extra == 0:
+            return self
+
+        def pad(x, fill):
+            return jnp.concatenate([x, jnp.full(extra, fill, x.dtype)])
+
+        return dataclasses.replace(
+            self,
+            key_sa=pad(self.key_sa, EMPTY),
+            key_next=pad(self.key_next, EMPTY),
+            n=pad(self.n, 0.0),
         )
 
     def table_arrays(self, prefix: str = "") -> dict:
@@ -224,8 +255,18 @@ def _add(counts_arrays, s, a, s_next, weight, n_actions):
     return ks, kn, w, size, overflow + lost
 
 
-def add(counts: Counts, s, a, s_next, weight=None) -> Counts:
-    """Counts with a batch of transitions added ([B] each; weight 0 = padding)."""
+def add(counts: Counts, s, a, s_next, weight=None, *, limit: int | None = None):
+    """Counts with a batch of transitions added ([B] each; weight 0 = padding).
+
+    `limit`: a table smaller than it first grows, doubling, to hold all of the
+    batch's keys (at most `limit` rows), so nothing is lost before the table is
+    `limit` rows long and the result is what a table of `limit` rows gives, while
+    each add costs work linear in the rows used so far, not in `limit` (reads the
+    used size: one sync)."""
+    if limit is not None and counts.capacity < limit:
+        need = int(counts.size) + int(np.size(s))
+        if need > counts.capacity:
+            counts = counts.grown(min(limit, 1 << max(need - 1, 1).bit_length()))
     s = jnp.asarray(s, jnp.int32).ravel()
     a = jnp.asarray(a, jnp.int32).ravel()
     s_next = jnp.asarray(s_next, jnp.int32).ravel()

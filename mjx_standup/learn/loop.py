@@ -625,7 +625,8 @@ def learn_batch(env, cfg: LearnConfig, key, q, counts: M.Counts, table, grid,
     rec = play_batch(env, cfg, key, q, jnp.asarray(eps), table, grid)
     q = _apply(q, rec, jnp.asarray(alpha), jnp.float32(cfg.gamma), cfg.record_prefix)
     mask = rec.learned(cfg.record_prefix)
-    counts = M.add(counts, rec.s, rec.a, rec.s_next, mask.astype(jnp.float32))
+    counts = M.add(counts, rec.s, rec.a, rec.s_next, mask.astype(jnp.float32),
+                   limit=cfg.counts_capacity)  # fmt: skip
     chosen = int(np.sum(np.asarray(rec.valid & ~rec.scripted)))
     return q, counts, episode_summary(rec), chosen, (alpha, eps)
 

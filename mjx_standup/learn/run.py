@@ -95,9 +95,12 @@ def _check_checkpoint(path, z, cfg, n_states) -> None:
     q = z["q"]
     if q.shape != (n_states, C.N_ACTIONS) or not np.all(np.isfinite(q)):
         bad(f"q must be finite with shape ({n_states}, {C.N_ACTIONS}), got {q.shape}")
-    cap = cfg.counts_capacity
-    if "capacity" in z and (z["capacity"].shape != () or int(z["capacity"]) != cap):
-        bad(f"capacity must be the run's counts capacity {cap}")
+    limit = cfg.counts_capacity
+    # The table's rows now (it grows up to the run's counts capacity); earlier
+    # versions saved the whole table, as many rows as the capacity.
+    cap = int(z["capacity"]) if "capacity" in z and z["capacity"].shape == () else limit
+    if "capacity" in z and (z["capacity"].shape != () or not 1 <= cap <= limit):
+        bad(f"capacity must be in 1..{limit} (the run's counts capacity)")
     size = z["size"]
     if size.shape != () or not 0 <= int(size) <= cap:
         bad(f"size must be in 0..{cap}")
@@ -222,9 +225,10 @@ def learn(
         q, (s, a, s2, valid) = loop.warm_start(
             env, cfg, q, table, grid, jax.random.fold_in(key, 1 << 30)
         )
-        counts = M.Counts.empty(cfg.counts_capacity)
+        counts = M.Counts.start(cfg.counts_capacity)
         if cfg.warm_counts:
-            counts = M.add(counts, s, a, s2, valid.astype(jnp.float32))
+            counts = M.add(counts, s, a, s2, valid.astype(jnp.float32),
+                           limit=cfg.counts_capacity)  # fmt: skip
         done = actions = 0
         _save_checkpoint(run, done, q, counts, actions)
         if os.path.exists(metrics):
