@@ -102,7 +102,7 @@ class LearnShape:
     episodes: int = 100_000
     batch: int = 4096
     max_steps: int = 30
-    counts_capacity: int = 1 << 22
+    counts_capacity: int = 1 << 22  # rows the counts table may grow to
     warm_passes: int = 5
     checkpoint_every: int = 10  # batches
     # How MJX plays a batch (`play`); neither changes a result, so a resumed run
