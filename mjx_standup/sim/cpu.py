@@ -41,7 +41,7 @@ class CpuFault:
 
 def data_flags(d: mujoco.MjData, s, peak: float):
     """(goal, fallen, collided, unstable) of one MjData by `task.flags`."""
-    n = d.ncon
+    con = d.contact  # the active contacts' fields as arrays, without a loop
     return task.flags(
         np,
         s,
@@ -51,9 +51,9 @@ def data_flags(d: mujoco.MjData, s, peak: float):
         d.qpos[s.qpos_adr],
         d.qpos,
         d.qvel,
-        np.array([d.contact[i].dist for i in range(n)]),
-        np.array([d.contact[i].geom1 for i in range(n)], int),
-        np.array([d.contact[i].geom2 for i in range(n)], int),
+        np.array(con.dist, float),
+        np.array(con.geom1, int),
+        np.array(con.geom2, int),
     )
 
 
