@@ -109,7 +109,7 @@ def _interrupted(env, parts, at_prefix=0):
             raise _Stop
 
     with pytest.raises(_Stop):
-        pipe.generate(CFG, env, stop, parts=parts)
+        pipe.generate(CFG, env, stop, parts=pipe.open_parts(CFG, env, parts, False))
 
 
 def test_an_interrupted_pipe_resumes_to_the_same_states(
@@ -129,7 +129,7 @@ def test_an_interrupted_pipe_resumes_to_the_same_states(
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(cpu_batch.CpuBatch, "step", counted)
-    again = pipe.generate(CFG, env, parts=parts, resume=True)
+    again = pipe.generate(CFG, env, parts=pipe.open_parts(CFG, env, parts, True))
     # the lead robots' one prefix action and prefix 1's branches: prefix 0's
     # branches came from the file (an uninterrupted call steps 3 times)
     assert len(steps) == 2
@@ -145,7 +145,7 @@ def test_parts_of_another_pipe_are_refused(env, tmp_path):
     _interrupted(env, parts)
     other = pipe.PipeConfig(**{**CFG.__dict__, "seed": CFG.seed + 1})
     with pytest.raises(pipe.ResumeError, match="another pipe"):
-        pipe.generate(other, env, parts=parts, resume=True)
+        pipe.open_parts(other, env, parts, True)
 
 
 def test_statespace_resumes_and_removes_its_parts(env, built, tmp_path):

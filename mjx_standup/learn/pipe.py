@@ -114,7 +114,7 @@ class ResumeError(ValueError):
     """A parts file that does not belong to this generation (one line)."""
 
 
-class _Parts:
+class Parts:
     """The finished parts of a pipe generation, kept in one NPZ at `path` that is
     rewritten atomically after every part: an interrupted generation resumes at
     the first part not written, with the same result, since every part is
@@ -154,9 +154,11 @@ class _Parts:
         )
 
 
-def open_parts(cfg: PipeConfig, env, parts, resume: bool) -> _Parts:
-    """The parts store of a generation of `cfg` on `env` (ResumeError or
-    files.RunFileError, before any simulation, for a file it cannot resume)."""
+def open_parts(cfg: PipeConfig, env, path, resume: bool) -> Parts:
+    """The parts store at `path` (None: kept in memory only) for a generation of
+    `cfg` on `env`; with `resume`, the parts a cut-off call left there
+    (ResumeError or files.RunFileError, before any simulation, for a file it
+    cannot resume)."""
     key = dict(
         pipe=dataclasses.asdict(cfg),
         backend=getattr(env, "backend", "mjx"),
@@ -164,7 +166,7 @@ def open_parts(cfg: PipeConfig, env, parts, resume: bool) -> _Parts:
         x64=bool(jax.config.jax_enable_x64),
         devices=shard.count(),
     )
-    return _Parts(None if parts is None else os.fspath(parts), key, resume)
+    return Parts(None if path is None else os.fspath(path), key, resume)
 
 
 def generate(
@@ -172,21 +174,20 @@ def generate(
     env: StandupEnv | None = None,
     progress=None,
     *,
-    parts: str | os.PathLike | None = None,
-    resume: bool = False,
+    parts: Parts | None = None,
 ) -> Pipe:
     """Build the pipe state space for `cfg` (deterministic for cfg.seed).
 
-    `parts`: a file that keeps each finished part (MJX: 4 × chunk branches;
-    MuJoCo C: one prefix length) as it is done; with `resume`, the parts found in
-    it are not played again (ResumeError if it was made for another pipe). The
-    caller removes it once the pipe is saved."""
+    `parts` (`open_parts`): keeps each finished part (MJX: 4 × chunk branches;
+    MuJoCo C: one prefix length) as it is done, in its file if it has one; the
+    parts it already holds are not played again. The caller removes the file
+    once the pipe is saved."""
     cfg.validate()
     if env is None:
         from mjx_standup.sim.cpu_batch import make_env
 
         env = make_env()
-    done = open_parts(cfg, env, parts, resume)
+    done = open_parts(cfg, env, None, False) if parts is None else parts
     if getattr(env, "backend", "mjx") == "mujoco":
         init_obs, obs_out, keep_out = _samples_c(cfg, env, progress, done)
     else:
@@ -208,7 +209,7 @@ def _lead(cfg: PipeConfig, env, size: int):
     return step, state, params, init_obs
 
 
-def _samples_stream(cfg: PipeConfig, env, progress, done: _Parts):
+def _samples_stream(cfg: PipeConfig, env, progress, done: Parts):
     """The branch samples on MJX without lockstep: the R repetition robots play the
     scripted prefixes in a batch of their own (padded to the device count),
     keeping the state after every prefix; then the P × R × A single actions stream
@@ -336,7 +337,7 @@ def _keep(live, oc):
     return live & (oc != task.FALLEN) & (oc != task.COLLIDED) & (oc != task.UNSTABLE)
 
 
-def _samples_c(cfg: PipeConfig, env, progress, done: _Parts):
+def _samples_c(cfg: PipeConfig, env, progress, done: Parts):
     """The branch samples on the MuJoCo C backend (`sim.cpu_batch.CpuEnv`): the
     repetition robots play the prefix in one batch; for each prefix length, a
     batch of repetitions × actions robots copies their states and takes one
