@@ -95,12 +95,13 @@ def _check_checkpoint(path, z, cfg, n_states) -> None:
     q = z["q"]
     if q.shape != (n_states, C.N_ACTIONS) or not np.all(np.isfinite(q)):
         bad(f"q must be finite with shape ({n_states}, {C.N_ACTIONS}), got {q.shape}")
-    limit = cfg.counts_capacity
     # The table's rows now (it grows up to the run's counts capacity); earlier
     # versions saved the whole table, as many rows as the capacity.
-    cap = int(z["capacity"]) if "capacity" in z and z["capacity"].shape == () else limit
-    if "capacity" in z and (z["capacity"].shape != () or not 1 <= cap <= limit):
-        bad(f"capacity must be in 1..{limit} (the run's counts capacity)")
+    limit = cap = cfg.counts_capacity
+    if "capacity" in z:
+        if z["capacity"].shape != () or not 1 <= int(z["capacity"]) <= limit:
+            bad(f"capacity must be in 1..{limit} (the run's counts capacity)")
+        cap = int(z["capacity"])
     size = z["size"]
     if size.shape != () or not 0 <= int(size) <= cap:
         bad(f"size must be in 0..{cap}")

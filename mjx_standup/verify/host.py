@@ -124,14 +124,18 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
         system = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
         rhs = np.column_stack([c[perm], ones])
         if k == n:
-            xv = spla.spsolve_triangular(system, rhs, lower=True)[inv].T.copy()
-            return xv[0], xv[1], "triangular"
-        lu = spla.splu(system.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0)
-        xv = lu.solve(rhs)[inv].T.copy()
-        return xv[0], xv[1], "block-lu"
-    lu = spla.splu((sp.identity(n, format="csc") - a.tocsc()).tocsc())
-    xv = lu.solve(np.column_stack([c, ones])).T.copy()
-    return xv[0], xv[1], "lu"
+            how, xv = "triangular", spla.spsolve_triangular(system, rhs, lower=True)
+        else:
+            how = "block-lu"
+            lu = spla.splu(system.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0)
+            xv = lu.solve(rhs)
+        xv = xv[inv]
+    else:
+        how = "lu"
+        lu = spla.splu((sp.identity(n, format="csc") - a.tocsc()).tocsc())
+        xv = lu.solve(np.column_stack([c, ones]))
+    x, v = np.ascontiguousarray(xv.T)
+    return x, v, how
 
 
 def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
