@@ -58,9 +58,9 @@ def _row(name, value, unit, target, higher_is_better, **extra):
         return dict(row=name, today=None, unit=unit, target=target, met=None,
                     gap=None, note="not measured", **extra)  # fmt: skip
     met = value >= target if higher_is_better else value <= target
-    gap = target / value if higher_is_better else value / target
+    gap = 1.0 if met else (target / value if higher_is_better else value / target)
     return dict(row=name, today=value, unit=unit, target=target, met=bool(met),
-                gap=max(gap, 1.0) if not met else 1.0, **extra)  # fmt: skip
+                gap=gap, **extra)  # fmt: skip
 
 
 def physics_rows(run: str) -> list[dict]:
