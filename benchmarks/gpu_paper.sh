@@ -159,9 +159,9 @@ stream1)
     statespace --preset paper --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   mkdir -p runs/gpu/learn_c && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
     runs/gpu/learn_c/ 2>/dev/null
-  stage learn_stream 150 $MJX --backend mjx learn --preset paper --episodes 4096 \
+  stage learn_stream 240 $MJX --backend mjx learn --preset paper --episodes 4096 \
     --checkpoint-every 1 --out runs/gpu/learn --json
-  stage learn_c 120 $MJX --backend mujoco learn --preset paper --episodes 4096 \
+  stage learn_c 150 $MJX --backend mujoco learn --preset paper --episodes 4096 \
     --checkpoint-every 1 --out runs/gpu/learn_c --json
   ;;
 verify)

@@ -19,8 +19,9 @@ from mjx_standup.monitor.catalogue import PAPER_FAULTS
 from mjx_standup.monitor.config import MonitorConfig, Scenario
 from mjx_standup.sim.scripted import SCRIPTED
 
-# Fault cases of the small presets: no fault, the learned policy's most frequent
-# action colliding (the paper's choice of 579), a dead elbow.
+# Fault cases of the tiny preset: no fault, the learned policy's most frequent
+# action colliding (the paper's choice of 579), a dead elbow. The demo runs all
+# of the paper's (monitoring costs it seconds a case on a CPU).
 SMALL_FAULTS = ("none", "action:top1", "actuator:left_elbow")
 
 
@@ -92,7 +93,7 @@ PRESETS: dict[str, Preset] = {
         monitor=MonitorConfig(
             iterations=5, episodes=30, max_steps=20, joint_noise_deg=0.0
         ),
-        faults=SMALL_FAULTS,
+        faults=PAPER_FAULTS,
         seeds=1,
     ),
     "paper": Preset(
