@@ -178,6 +178,71 @@ def test_direct_solve_follows_the_structure_and_equals_a_general_solve(shape, ho
     )
 
 
+def _large_component_block(seed=5, n=600):
+    """A chain of one large strongly connected part (random successors, some
+    self-loops near 1) whose states leak a little to an absorbing "a" state and
+    to an absorbing dead end, with the maybe block of P(F "a")."""
+    from mjx_standup.verify.graph import prob01
+
+    rng = np.random.default_rng(seed)
+    src, dst, prob = [], [], []
+    for s in range(n):
+        succ = rng.choice(n, size=4, replace=False)
+        p = rng.dirichlet(np.ones(4)) * 0.98
+        if s % 3 == 0:
+            p = np.concatenate([[0.9996], p * 4e-4 / 0.98 * 0.98])
+            succ = np.concatenate([[s], succ])
+        rest = 1.0 - p.sum()
+        src += [s] * (succ.size + 2)
+        dst += [*succ.tolist(), n, n + 1]
+        prob += [*p.tolist(), rest * 0.3, rest * 0.7]
+    src += [n, n + 1]
+    dst += [n, n + 1]
+    prob += [1.0, 1.0]
+    labels = {"a": np.array([n]), "init": np.array([0])}
+    d = Dtmc.from_coo(n + 2, src, dst, prob, labels=labels, init=0)
+    m = d.matrix().tocsr()
+    no, yes = prob01(m, d.mask("a"))
+    idx = np.flatnonzero(~no & ~yes)
+    a = m[idx][:, idx].tocsr()
+    c = np.asarray(m[idx][:, np.flatnonzero(yes)].sum(axis=1)).ravel()
+    assert host._largest_component(a) > 4 * host._SMALL_COMPONENT
+    return d, a, c
+
+
+def test_a_large_component_is_certified_from_bicgstab_and_agrees_with_storm():
+    """Where a component is large, the candidate comes from BiCGSTAB (an LU of
+    such a block fills in fast), and the certified answer equals scipy's
+    general solve and Storm's."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from mjx_standup.verify.storm import to_storm
+
+    d, a, c = _large_component_block()
+    res = host.until(d.matrix(), d.mask("a"), inits=np.arange(d.n_states))
+    assert res.method == "krylov" and res.certified
+    exact = spla.spsolve((sp.identity(a.shape[0], format="csc") - a).tocsc(), c)
+    x, v = host._krylov(a, c)
+    np.testing.assert_allclose(x, exact, rtol=1e-9, atol=1e-12)
+    theirs = storm_values(to_storm(d), 'P=? [F "a"]')
+    assert all(close(res.at(s), theirs[s], res.bound) for s in range(d.n_states))
+
+
+def test_a_bicgstab_candidate_that_fails_the_certificate_falls_back_to_the_lu(
+    monkeypatch,
+):
+    d, a, c = _large_component_block()
+    good = host.until(d.matrix(), d.mask("a"), inits=np.arange(d.n_states))
+    # A candidate far from the solution cannot pass the check: the LU's does.
+    monkeypatch.setattr(host, "_krylov", lambda a, c: (np.zeros_like(c), c * 0 + 1))
+    res = host.until(d.matrix(), d.mask("a"), inits=np.arange(d.n_states))
+    assert res.method == "direct" and res.certified and res.iterations == 0
+    np.testing.assert_allclose(
+        res.values, good.values, atol=res.bound + good.bound + 1e-15
+    )
+
+
 def test_host_and_jitted_solvers_agree(tmp_path):
     from mjx_standup.verify.reach import reach
 

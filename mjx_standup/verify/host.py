@@ -7,7 +7,9 @@ For each property, on the states reachable from the initial states only:
    number of steps in `maybe`): unknowns in the reverse topological order of the
    strongly connected components, so that an acyclic block is one triangular
    substitution and one of small components an LU without fill outside them;
-   SuperLU's own ordering where a component is large;
+   where a component is larger (over 64 states), Jacobi-preconditioned
+   BiCGSTAB first and SuperLU (its own ordering) only if that candidate's
+   certificate (step 3) is not within 2ε;
 3. the certificate of `reach.certify`: η from the residuals, l = x − ηv and
    u = x + ηv, checked numerically to satisfy F(u) ≤ u and F(l) ≥ l for the
    monotone operator F(y) = P_mm y + c, whose fixed point on `maybe` is unique, so
@@ -139,29 +141,76 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
 
 
 def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
-    """Certified bounds on the fixed point of y = A y + c (the maybe block)."""
+    """Certified bounds on the fixed point of y = A y + c (the maybe block): the
+    first candidate whose certificate is within 2ε, else the tightest one, then
+    interval iteration where the bound is not yet within 2ε."""
     n = a.shape[0]
     if n == 0:
         return np.zeros(0), np.zeros(0), 0, "direct"
-    try:
-        x, v, _ = _direct(a, c)
+    best = None  # (gap, lower, upper, method)
+    for x, v, how in _candidates(a, c):
         if clip is not None:
             x = np.clip(x, *clip)
         cert = _certify(a, c, x, v)
-    except (RuntimeError, np.linalg.LinAlgError):  # singular: not on a maybe block
-        cert = None
-    method = "direct"
-    if cert is None:
-        if clip is None:
-            raise ValueError("could not certify the expected-reward solution")
-        lo, up = np.zeros(n), np.ones(n)
-        method = "interval"
-    else:
+        if cert is None:
+            continue
         lo, up = cert
         if clip is not None:
             lo, up = np.clip(lo, *clip), np.clip(up, *clip)
+        gap = float(np.max(up - lo))
+        if best is None or gap < best[0]:
+            best = (gap, lo, up, how)
+        if gap <= 2 * epsilon:
+            break
+    if best is None:
+        if clip is None:
+            raise ValueError("could not certify the expected-reward solution")
+        best = (1.0, np.zeros(n), np.ones(n), "interval")
+    _, lo, up, method = best
     lo, up, k = _interval(a, c, lo, up, epsilon, max_sweeps, clip)
     return lo, up, k, method
+
+
+def _candidates(a, c):
+    """(x, v, method) candidates for the certificate, cheapest first: the direct
+    solve where the strongly connected components are small; where one is
+    larger, BiCGSTAB first (SuperLU's fill on such a block grows fast: 4 s on a
+    learned model of 12,000 states whose largest component has 970, over 10
+    minutes at 54,268, where BiCGSTAB takes 0.04 s), the LU only if its
+    candidate's certificate is not within 2ε. A singular LU gives none."""
+    if _largest_component(a) > _SMALL_COMPONENT:
+        xv = _krylov(a, c)
+        if xv is not None:
+            yield xv[0], xv[1], "krylov"
+    try:
+        x, v, _ = _direct(a, c)
+    except (RuntimeError, np.linalg.LinAlgError):  # singular: not on a maybe block
+        return
+    yield x, v, "direct"
+
+
+def _largest_component(a: sp.csr_matrix) -> int:
+    _, label = csgraph.connected_components(a, directed=True, connection="strong")
+    return int(np.bincount(label).max(initial=0))
+
+
+def _krylov(a: sp.csr_matrix, c: np.ndarray, maxiter: int = 2000):
+    """(x, v) from Jacobi-preconditioned BiCGSTAB on (I − A) x = c and
+    (I − A) v = 1, or None where a solve breaks down or is not finite (whether
+    they are good enough is the certificate's to say)."""
+    n = a.shape[0]
+    system = (sp.identity(n, format="csr") - a).tocsr()
+    d = system.diagonal()
+    if np.any(d <= 0):
+        return None
+    m = sp.diags(1.0 / d)
+    out = []
+    for b in (c, np.ones(n)):
+        y, info = spla.bicgstab(system, b, rtol=1e-13, atol=0.0, maxiter=maxiter, M=m)
+        if info < 0 or not np.all(np.isfinite(y)):
+            return None
+        out.append(y)
+    return out
 
 
 def _live(matrix: sp.csr_matrix, inits) -> np.ndarray:
