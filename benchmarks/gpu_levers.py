@@ -229,8 +229,8 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=8192)
     ap.add_argument(
         "--variants",
-        default="f32,f32-maxcon16,f32-solver1,f32-solver1-maxcon16,f32-maxpairs8,"
-        "f32-nopairs,f32-both,f64",
+        default="f32,f32-solver2,f32-maxcon16,f32-solver1,f32-solver1-maxcon16,"
+        "f32-maxpairs8,f32-nopairs,f32-both,f64",
     )
     ap.add_argument("--breakdown-batch", type=int, default=8192)
     ap.add_argument("--no-breakdown", action="store_true")

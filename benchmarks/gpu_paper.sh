@@ -131,11 +131,12 @@ levers)
   ;;
 profile)
   # The short form of `levers` for a call of about 5 minutes: the MJX step
-  # breakdown, float32 with and without the two cost levers, the C peer.
+  # breakdown, float32 as it is, with 2 solver iterations (the lever that keeps
+  # the stand-up on MuJoCo C, BENCHMARKS.md) and with both old levers; the C peer.
   stage c_peer 45 python3 -m benchmarks.bench_sim --batch 4096 --backends mujoco \
     --threads 16 --out runs/gpu/c4096.json
   stage levers $((LIMIT - 90)) python3 -m benchmarks.gpu_levers --batch 4096 \
-    --breakdown-batch 8192 --budget $((LIMIT - 150)) --variants f32,f32-both \
+    --breakdown-batch 8192 --budget $((LIMIT - 150)) --variants f32,f32-solver2,f32-both \
     --out runs/gpu/levers.jsonl
   ;;
 stream)

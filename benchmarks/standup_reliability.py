@@ -10,10 +10,13 @@ step the failures happened, the wall time; and how many robots had the same
 outcome in both backends.
 
 MuJoCo C plays all robots of a level in one `CpuBatch` (MuJoCo's own threads);
-MJX plays them in one jitted batch.
+MJX plays them in one jitted batch. `--variant` plays a cost lever's model instead
+(`benchmarks/gpu_levers.py`: solver iterations, the self-collision pairs, ...),
+so that a lever is validated against the stand-up on either backend.
 
     python -m benchmarks.standup_reliability --robots 256 --levels 2:0.2,5:0.4 \
-        [--backends mujoco,mjx] [--dtype float64] [--periods 0] [--out rel.json]
+        [--backends mujoco,mjx] [--dtype float64] [--periods 0] [--variant NAME] \
+        [--out rel.json]
 """
 
 from __future__ import annotations
@@ -53,10 +56,12 @@ def setup(env, seed, robots, noise_deg, friction):
     return keys, params, frictions, qpos
 
 
-def run_c(cfg, qpos, frictions, sequence, threads):
+def run_c(cfg, qpos, frictions, sequence, threads, model_path=None):
     from mjx_standup.sim.cpu_batch import CpuBatch
 
-    sim = CpuBatch(len(qpos), friction=frictions, motion_cfg=cfg, threads=threads)
+    sim = CpuBatch(
+        len(qpos), model_path, friction=frictions, motion_cfg=cfg, threads=threads
+    )
     sim.reset(qpos)
     steps = np.full(len(qpos), len(sequence))
     for t, a in enumerate(sequence):
@@ -133,6 +138,9 @@ def main(argv=None):
     ap.add_argument("--periods", type=int, default=MotionConfig.periods)
     ap.add_argument("--speed", type=float, default=MotionConfig.speed)
     ap.add_argument("--sequence", help="action ids, comma-separated (default: ours)")
+    ap.add_argument(
+        "--variant", help="a model variant of benchmarks/gpu_levers.py (default: ours)"
+    )
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     levels = parse_levels(args.levels)
@@ -151,6 +159,13 @@ def main(argv=None):
     sequence = (
         tuple(int(x) for x in args.sequence.split(",")) if args.sequence else SCRIPTED
     )
+    from benchmarks.gpu_levers import VARIANTS, variant_xml
+
+    if args.variant is not None and args.variant not in VARIANTS:
+        raise SystemExit(
+            f"standup_reliability: unknown variant {args.variant!r} "
+            f"({', '.join(VARIANTS)})"
+        )
     from mjx_standup import set_dtype
 
     set_dtype(args.dtype)
@@ -158,7 +173,9 @@ def main(argv=None):
 
     from mjx_standup.sim.env import StandupEnv
 
-    env = StandupEnv(motion_cfg=cfg)
+    # A variant's own float is --dtype's: only its model options are taken.
+    path = None if args.variant is None else variant_xml(VARIANTS[args.variant])
+    env = StandupEnv(model_path=path, motion_cfg=cfg)
     report = dict(
         date=time.strftime("%Y-%m-%d"),
         machine=f"{platform.node()} {os.cpu_count()} cores, {jax.devices()[0]}",
@@ -176,7 +193,7 @@ def main(argv=None):
         for b in backends:
             t0 = time.perf_counter()
             if b == "mujoco":
-                res = run_c(cfg, qpos, frictions, sequence, args.threads)
+                res = run_c(cfg, qpos, frictions, sequence, args.threads, path)
             else:
                 res = run_mjx(env, keys, params, sequence)
             finals[b] = res[0]

@@ -1,0 +1,34 @@
+"""The cost levers' model variants (benchmarks/gpu_levers.py) as the stand-up
+reliability benchmark plays them: each variant's MJCF carries its lever and
+nothing else, and a variant that does not exist is one line."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from benchmarks import standup_reliability
+from benchmarks.gpu_levers import VARIANTS, variant_xml
+from mjx_standup.sim.base import load_model
+
+
+@pytest.mark.parametrize(
+    "name, options",
+    [("f32", (4, 8, 18)), ("f32-solver2", (2, 4, 18)), ("f32-nopairs", (4, 8, 0))],
+)
+def test_a_variants_model_changes_its_lever_only(name, options):
+    base = load_model()
+    m = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS[name]))
+    assert (m.opt.iterations, m.opt.ls_iterations, m.npair) == options
+    assert (m.nq, m.nv, m.nu, m.ngeom) == (base.nq, base.nv, base.nu, base.ngeom)
+    assert m.opt.timestep == base.opt.timestep
+    # MjSpec's XML rounds sizes and inertias to about 7 digits.
+    np.testing.assert_allclose(m.geom_size, base.geom_size, rtol=1e-5)
+    np.testing.assert_allclose(m.body_inertia, base.body_inertia, rtol=1e-5)
+    np.testing.assert_array_equal(m.body_mass, base.body_mass)
+
+
+def test_an_unknown_variant_is_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        standup_reliability.main(["--variant", "f32-warp"])
+    assert "unknown variant 'f32-warp'" in str(e.value)
+    assert "f32-solver2" in str(e.value)
