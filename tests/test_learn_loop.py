@@ -146,6 +146,17 @@ def test_repair_reads_a_learning_run(learned_run):
     assert abs(x.at(dtmc.init) - res["before"]) <= x.bound + 1e-9
 
 
+def test_on_a_cpu_mjx_programs_hold_a_few_dozen_robots_in_either_float():
+    """XLA:CPU wedges MJX programs of more robots (robots.CPU_FLOAT64_CHUNK): the
+    chunk is bounded in float32 as well as in float64, never above the batch."""
+    assert jax.default_backend() == "cpu"
+    with jax.enable_x64(False):
+        assert rb.chunk_size(4096) == rb.CPU_FLOAT32_CHUNK <= 48
+    with jax.enable_x64(True):
+        assert rb.chunk_size(4096) == rb.CPU_FLOAT64_CHUNK <= 24
+        assert rb.chunk_size(5) == 5
+
+
 def test_streamed_episodes_equal_the_lockstep_program(
     mjx_env, tiny_states, learn_cfg, monkeypatch
 ):

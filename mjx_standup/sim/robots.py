@@ -42,16 +42,20 @@ def full_precision(fn):
     return wrapped
 
 
-# XLA:CPU (jaxlib 0.10.2) wedges running float64 MJX programs on more than a few
-# dozen robots: every thread parks on a futex at 0 % CPU (episode batches of 48 and
-# 96 hung on the 2-core VM, 24 ran; float32 at 48 ran; the pipe's branch program
-# hung with 208 robots). On a CPU in float64 a program therefore holds at most
-# CPU_FLOAT64_CHUNK robots.
+# XLA:CPU (jaxlib 0.10.2) wedges running MJX programs on more than a few dozen
+# robots: every thread parks on a futex at 0 % CPU. In float64 episode batches of
+# 48 and 96 hung on the 2-core VM, 24 ran, and the pipe's branch program hung with
+# 208 robots; in float32 48 ran, 64 and 128 robots playing the stand-up hung
+# (2026-12-17). On a CPU a program therefore holds at most CPU_FLOAT64_CHUNK
+# robots in float64 and CPU_FLOAT32_CHUNK in float32.
 CPU_FLOAT64_CHUNK = 24
+CPU_FLOAT32_CHUNK = 32
 
 
 def chunk_size(batch: int) -> int:
     """Robots per call of a batched MJX program (see CPU_FLOAT64_CHUNK)."""
-    if jax.default_backend() == "cpu" and jax.config.read("jax_enable_x64"):
-        return min(batch, CPU_FLOAT64_CHUNK)
+    if jax.default_backend() == "cpu":
+        if jax.config.read("jax_enable_x64"):
+            return min(batch, CPU_FLOAT64_CHUNK)
+        return min(batch, CPU_FLOAT32_CHUNK)
     return batch
