@@ -206,7 +206,7 @@ def _large_component_block(seed=5, n=600):
     idx = np.flatnonzero(~no & ~yes)
     a = m[idx][:, idx].tocsr()
     c = np.asarray(m[idx][:, np.flatnonzero(yes)].sum(axis=1)).ravel()
-    assert host._largest_component(a) > 4 * host._SMALL_COMPONENT
+    assert np.bincount(host._components(a)[1]).max() > 4 * host._SMALL_COMPONENT
     return d, a, c
 
 

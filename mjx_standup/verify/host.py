@@ -98,7 +98,9 @@ def _interval(a, c, lo, up, epsilon, max_sweeps, clip=(0.0, 1.0)):
     return lo, up, k
 
 
-def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+def _direct(
+    a: sp.csr_matrix, c: np.ndarray, components=None
+) -> tuple[np.ndarray, np.ndarray, str]:
     """(x, v, how): x and v solve (I − A) x = c and (I − A) v = 1, by the structure
     of A; how is "triangular", "block-lu" or "lu".
 
@@ -111,7 +113,7 @@ def _direct(a: sp.csr_matrix, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, st
     SuperLU picks the order (COLAMD)."""
     n = a.shape[0]
     ones = np.ones(n)
-    k, label = csgraph.connected_components(a, directed=True, connection="strong")
+    k, label = _components(a) if components is None else components
     small = np.bincount(label).max(initial=0) <= _SMALL_COMPONENT
     if small and np.all(np.repeat(label, np.diff(a.indptr)) >= label[a.indices]):
         perm = np.argsort(label, kind="stable")
@@ -178,20 +180,21 @@ def _candidates(a, c):
     learned model of 12,000 states whose largest component has 970, over 10
     minutes at 54,268, where BiCGSTAB takes 0.04 s), the LU only if its
     candidate's certificate is not within 2ε. A singular LU gives none."""
-    if _largest_component(a) > _SMALL_COMPONENT:
+    components = _components(a)  # computed once, for both
+    if np.bincount(components[1]).max(initial=0) > _SMALL_COMPONENT:
         xv = _krylov(a, c)
         if xv is not None:
             yield xv[0], xv[1], "krylov"
     try:
-        x, v, _ = _direct(a, c)
+        x, v, _ = _direct(a, c, components)
     except (RuntimeError, np.linalg.LinAlgError):  # singular: not on a maybe block
         return
     yield x, v, "direct"
 
 
-def _largest_component(a: sp.csr_matrix) -> int:
-    _, label = csgraph.connected_components(a, directed=True, connection="strong")
-    return int(np.bincount(label).max(initial=0))
+def _components(a: sp.csr_matrix) -> tuple[int, np.ndarray]:
+    """(count, label per state) of the strongly connected components of A."""
+    return csgraph.connected_components(a, directed=True, connection="strong")
 
 
 def _krylov(a: sp.csr_matrix, c: np.ndarray, maxiter: int = 2000):
