@@ -99,18 +99,18 @@ def statespace(
     if not resume and os.path.exists(parts):
         os.remove(parts)
     try:
-        done = pipe.open_parts(cfg, env, parts, resume)
+        stored = pipe.open_parts(cfg, env, parts, resume)
     except (pipe.ResumeError, files.RunFileError) as e:
         raise PipelineError(str(e)) from None
     if announce is not None:
-        if done.done:
-            announce(f"resuming: {len(done.done)} part(s) from {parts}")
+        if stored.done:
+            announce(f"resuming: {len(stored.done)} part(s) from {parts}")
         announce(
             f"pipe '{preset or 'custom'}': {cfg.prefixes} prefixes x "
             f"{len(cfg.action_ids())} actions x {cfg.repetitions} repetitions "
             f"on {config['device']}"
         )
-    result = pipe.generate(cfg, env, progress=progress, parts=done)
+    result = pipe.generate(cfg, env, progress=progress, parts=stored)
     pipe.save(result, states)
     config["result"] = dict(
         states=result.n_states,
