@@ -278,3 +278,41 @@ def test_storm_exported_drn_takes_the_fast_reader(tmp_path):
             assert fast[4] == slow[4] and fast[5] == slow[5], f
         read += 1
     assert read == len(names)
+
+
+def test_drn_byte_reader_with_random_blanks_equals_the_line_reader(tmp_path):
+    """Blanks and tabs of random widths before, after and inside lines (around
+    the ':'), and blank lines: each body the vectorised reader accepts gives what
+    the line reader gives; most must be accepted."""
+
+    rng = np.random.default_rng(11)
+    n = 30
+    src = np.repeat(np.arange(n), 2)
+    dst = rng.integers(0, n, src.size)
+    d = Dtmc.from_coo(
+        n, src, dst, np.full(src.size, 0.5), labels={"goal": np.array([4])}, init=0
+    )
+    write_drn(tmp_path / "m.drn", d)
+    text = (tmp_path / "m.drn").read_text().replace("state 6\n", "state 6 [1.5] a\n")
+    head, body = text.split("@model\n")
+    blanks = ["", " ", "\t", "  \t", "\t\t "]
+    accepted = 0
+    for k in range(12):
+        lines = []
+        for ln in body.splitlines():
+            w = ln.strip()
+            if w[0].isdigit():
+                w = w.replace(" : ", rng.choice([" : ", "  :  ", " :\t", "\t: "]))
+            lines.append(rng.choice(blanks) + w + rng.choice(blanks))
+            if rng.random() < 0.05:
+                lines.append(rng.choice(blanks))
+        path = tmp_path / f"v{k}.drn"
+        path.write_text(head + "@model\n" + "\n".join(lines) + "\n")
+        fast, slow = _both_readers(path, None)
+        if fast is None:
+            continue
+        accepted += 1
+        for a, b in zip(fast[:4], slow[:4]):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert fast[4] == slow[4] and fast[5] == slow[5]
+    assert accepted >= 8
