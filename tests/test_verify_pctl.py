@@ -332,3 +332,23 @@ def test_the_fast_drn_reader_falls_back_to_naming_a_bad_line(tmp_path):
         (tmp_path / "b.drn").write_text("\n".join(broken) + "\n")
         with pytest.raises(ModelFileError, match=f"b.drn:{at + 3}"):
             read_drn(tmp_path / "b.drn")
+
+
+def test_the_maybe_block_cut_equals_scipys_fancy_indexing():
+    """host._block (A = P[idx][:, idx] and the row sums into a mask, cut from the
+    CSR arrays) equals SciPy's fancy indexing on random sparse matrices, empty
+    blocks and empty rows included."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(1, 40))
+        m = sp.random(n, n, density=float(rng.random()), format="csr", rng=rng)
+        m.sort_indices()
+        idx = np.flatnonzero(rng.random(n) < rng.random())
+        into = rng.random(n) < 0.5
+        a, c = host._block(m, idx, into)
+        np.testing.assert_array_equal(a.toarray(), m[idx][:, idx].toarray())
+        assert a.has_sorted_indices
+        ref = np.asarray(m[idx][:, np.flatnonzero(into)].sum(axis=1)).ravel()
+        np.testing.assert_allclose(c, ref, rtol=1e-13, atol=0)

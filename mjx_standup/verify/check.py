@@ -141,7 +141,7 @@ def check_file(
 
     `method` "auto" or "host" solves on the host (verify.host: no JAX); "krylov",
     "direct" or "interval" use the jitted solver of verify.reach for P(F label)."""
-    from mjx_standup.verify import pctl
+    from mjx_standup.verify import host, pctl
 
     dtmc, warned = read_model(model, labels, normalize, rewards)
     if unsafe is None:
@@ -175,9 +175,17 @@ def check_file(
     try:
         if method in ("auto", "host"):
             inits = dtmc.inits
+            m = dtmc.matrix()  # shared by the properties, as the live states
+            live = host.live_states(m, inits)
             results = [
                 pctl.check(
-                    dtmc, p, inits=inits, epsilon=precision, rewards=dtmc.rewards
+                    dtmc,
+                    p,
+                    inits=inits,
+                    epsilon=precision,
+                    rewards=dtmc.rewards,
+                    matrix=m,
+                    live=live,
                 )
                 for p in props
             ]

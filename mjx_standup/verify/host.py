@@ -84,6 +84,8 @@ def _certify(a: sp.csr_matrix, c: np.ndarray, x: np.ndarray, v: np.ndarray):
 
 def _interval(a, c, lo, up, epsilon, max_sweeps, clip=(0.0, 1.0)):
     """Interval iteration y ← (A_off y + c) / (1 − A_ss) from sound (lo, up)."""
+    if np.max(up - lo, initial=0.0) <= 2 * epsilon:
+        return lo, up, 0  # already within 2ε: nothing to build or sweep
     diag = a.diagonal()
     off = (a - sp.diags(diag)).tocsr()
     stay = np.maximum(1.0 - diag, 0.0)
@@ -216,8 +218,37 @@ def _krylov(a: sp.csr_matrix, c: np.ndarray, maxiter: int = 2000):
     return out
 
 
-def _live(matrix: sp.csr_matrix, inits) -> np.ndarray:
-    """The states reachable from the initial states `inits` (ids)."""
+def _block(matrix: sp.csr_matrix, idx: np.ndarray, into: np.ndarray | None = None):
+    """(A, c): A = matrix[idx][:, idx] as CSR, c the sums of each of those rows
+    over the columns in the mask `into` (None: no c), cut from the CSR arrays by
+    NumPy (idx sorted; a few array operations against SciPy's fancy indexing,
+    which costs more than the solve on a small model)."""
+    indptr = matrix.indptr
+    starts = indptr[idx]
+    counts = indptr[idx + 1] - starts
+    offsets = np.cumsum(counts) - counts
+    pos = np.repeat(starts - offsets, counts) + np.arange(int(counts.sum()))
+    cols, vals = matrix.indices[pos], matrix.data[pos]
+    row = np.repeat(np.arange(idx.size), counts)
+    renumber = np.full(matrix.shape[1], -1, np.int64)
+    renumber[idx] = np.arange(idx.size)
+    new = renumber[cols]
+    keep = new >= 0
+    a_indptr = np.zeros(idx.size + 1, np.int64)
+    np.cumsum(np.bincount(row[keep], minlength=idx.size), out=a_indptr[1:])
+    a = sp.csr_matrix(
+        (vals[keep], new[keep].astype(matrix.indices.dtype), a_indptr),
+        shape=(idx.size, idx.size),
+    )
+    if into is None:
+        return a, None
+    c = np.bincount(row, weights=np.where(into[cols], vals, 0.0), minlength=idx.size)
+    return a, c
+
+
+def live_states(matrix: sp.csr_matrix, inits) -> np.ndarray:
+    """The states reachable from the initial states `inits` (ids): what every
+    property of a model is computed on (pass it as `live` to check several)."""
     start = np.zeros(matrix.shape[0], bool)
     start[np.asarray(inits, np.int64)] = True
     return reachable_from(matrix, start)
@@ -231,18 +262,18 @@ def until(
     inits: np.ndarray,
     epsilon: float = DEFAULT_EPSILON,
     max_sweeps: int = 100_000,
+    live: np.ndarray | None = None,
 ) -> ReachResult:
     """P((¬avoid) U target), or P(F target) without `avoid`, from every state
-    reachable from `inits` (a list of state ids)."""
+    reachable from `inits` (a list of state ids; `live`: their live_states,
+    where the caller has it)."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
-    live = _live(matrix, inits)
+    live = live_states(matrix, inits) if live is None else live
     no, yes = prob01(matrix, target, avoid=avoid)
     maybe = live & ~no & ~yes
     idx = np.flatnonzero(maybe)
-    sub = matrix[idx]
-    a = sub[:, idx].tocsr()
-    c = np.asarray(sub[:, np.flatnonzero(yes)].sum(axis=1)).ravel()
+    a, c = _block(matrix, idx, yes)
     lo_m, up_m, k, method = _solve_block(a, c, epsilon, max_sweeps)
     fixed = np.where(yes, 1.0, 0.0)
     return _result(fixed, live, idx, lo_m, up_m, epsilon, k, method, t0)
@@ -275,12 +306,13 @@ def bounded_until(
     *,
     avoid: np.ndarray | None = None,
     inits: np.ndarray,
+    live: np.ndarray | None = None,
 ) -> ReachResult:
     """P((¬avoid) U≤k target): k mat-vecs; the bound is their rounding."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
     stop = target if avoid is None else target | np.asarray(avoid, bool)
-    live = _live(matrix, inits)
+    live = live_states(matrix, inits) if live is None else live
     x = target.astype(np.float64)
     go = ~stop
     for _ in range(steps):
@@ -310,16 +342,17 @@ def reward_to_reach(
     inits: np.ndarray,
     epsilon: float = DEFAULT_EPSILON,
     max_sweeps: int = 100_000,
+    live: np.ndarray | None = None,
 ) -> ReachResult:
     """Expected reward accumulated until the target is reached (state rewards
     earned in each state before leaving it, as Storm's R=? [F target]); +inf
     where P(F target) < 1. The bound is absolute, on the finite values."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
-    live = _live(matrix, inits)
+    live = live_states(matrix, inits) if live is None else live
     _, finite = prob01(matrix, target)  # P(F target) = 1: a finite reward
     idx = np.flatnonzero(live & finite & ~target)
-    a = matrix[idx][:, idx].tocsr()
+    a, _ = _block(matrix, idx)
     c = np.asarray(rewards, np.float64)[idx]
     lo_m, up_m, k, method = _solve_block(a, c, epsilon, max_sweeps, clip=None)
     fixed = np.where(finite, 0.0, np.inf)

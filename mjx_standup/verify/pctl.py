@@ -171,9 +171,13 @@ def check(
     inits,
     epsilon: float = host.DEFAULT_EPSILON,
     rewards: np.ndarray | None = None,
+    matrix=None,
+    live: np.ndarray | None = None,
 ) -> host.ReachResult:
-    """The value of `prop` from every state reachable from `inits`, certified."""
-    m = dtmc.matrix()
+    """The value of `prop` from every state reachable from `inits`, certified.
+    Checking several properties of one model, pass its `matrix` (dtmc.matrix())
+    and `live` (host.live_states of it and `inits`) to compute them once."""
+    m = dtmc.matrix() if matrix is None else matrix
     n = dtmc.n_states
     labels = dtmc.all_labels()
     right = states(prop.right, labels, n)
@@ -183,10 +187,12 @@ def check(
                 f"{prop.text!r}: the model has no state rewards (DRN rewards, or "
                 "--rewards FILE for a .tra model)"
             )
-        return host.reward_to_reach(m, right, rewards, inits=inits, epsilon=epsilon)
+        return host.reward_to_reach(
+            m, right, rewards, inits=inits, epsilon=epsilon, live=live
+        )
     if prop.op == "G":
         target = ~right
-        res = _until(m, target, None, prop.steps, inits, epsilon)
+        res = _until(m, target, None, prop.steps, inits, epsilon, live)
         return host.ReachResult(
             values=1.0 - res.values,
             lower=1.0 - res.upper,
@@ -198,10 +204,12 @@ def check(
             seconds=res.seconds,
         )
     avoid = None if prop.left is None else ~states(prop.left, labels, n)
-    return _until(m, right, avoid, prop.steps, inits, epsilon)
+    return _until(m, right, avoid, prop.steps, inits, epsilon, live)
 
 
-def _until(m, target, avoid, steps, inits, epsilon):
+def _until(m, target, avoid, steps, inits, epsilon, live):
     if steps is None:
-        return host.until(m, target, avoid=avoid, inits=inits, epsilon=epsilon)
-    return host.bounded_until(m, target, steps, avoid=avoid, inits=inits)
+        return host.until(
+            m, target, avoid=avoid, inits=inits, epsilon=epsilon, live=live
+        )
+    return host.bounded_until(m, target, steps, avoid=avoid, inits=inits, live=live)
