@@ -20,21 +20,41 @@ sys.path.insert(0, os.path.dirname(__file__))
 from conftest import TINY_PIPE  # noqa: E402
 
 from mjx_standup import set_dtype, shard  # noqa: E402
-from mjx_standup.sim import robots as rb  # noqa: E402
 
 COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute")
 
 
+def _record(module, name: str, calls: dict) -> None:
+    """Wrap module.name, a factory of jitted programs, so that the first call of
+    a program it makes is kept in calls[name] as (program, arguments)."""
+    factory = getattr(module, name)
+
+    def make(*a, **k):
+        fn = factory(*a, **k)
+
+        def call(*args):
+            calls.setdefault(name, (fn, args))
+            return fn(*args)
+
+        return call
+
+    setattr(module, name, make)
+
+
 def main(run: str, out: str) -> None:
     set_dtype("float64")
-    import jax
-    import jax.numpy as jnp
 
     from mjx_standup.learn import loop, pipe
     from mjx_standup.learn import run as R
-    from mjx_standup.sim.env import EnvParams, StandupEnv
+    from mjx_standup.sim.env import StandupEnv
 
     env = StandupEnv()
+    # The programs the pipe and the learning run call, each with the arguments of
+    # its first call, to read the collectives of exactly those programs (compiled
+    # again from the persistent compilation cache, not anew).
+    calls: dict = {}
+    _record(pipe, "_branch_fn", calls)
+    _record(loop, "_stream_fn", calls)
     os.makedirs(out, exist_ok=True)
     pipe.save(pipe.generate(pipe.PipeConfig(**TINY_PIPE), env), f"{out}/states.npz")
     with open(os.path.join(run, "config.json")) as f:
@@ -43,47 +63,17 @@ def main(run: str, out: str) -> None:
     os.makedirs(learned, exist_ok=True)
     shutil.copy(os.path.join(run, "states.npz"), learned)
     R.learn(learned, cfg, env=env)
-    # The compiled sharded programs of that run and that pipe, for collectives.
-    table, grid, _ = pipe.load(os.path.join(run, "states.npz"))
-    b = shard.padded(rb.chunk_size(cfg.batch))
-    fn = loop._stream_fn(
-        env, cfg.max_steps, cfg.rewards, b // shard.count(), shard.mesh()
-    )
-    values, table, grid = shard.put_replicated(
-        (jnp.zeros((1, int(table.n), 730), jnp.float32), table, grid)
-    )
-    keys, group, eps, params = shard.put_batch(
-        (
-            jax.random.split(jax.random.PRNGKey(0), b),
-            jnp.zeros(b, jnp.int32),
-            jnp.full(b, 0.1, jnp.float32),
-            loop.per_robot(EnvParams.default(), b),
-        )
-    )
-    scalars = (jnp.int32(0), jnp.int32(1), jnp.float32(1.0))
-    programs = [fn.lower(keys, values, group, eps, *scalars, table, grid, params)]
-    # The pipe's branch program with the shapes of the pipe above (prefixes x
-    # its robots; its branches, as many robots).
-    cfg_p = pipe.PipeConfig(**TINY_PIPE)
-    rows = cfg_p.prefixes * cfg_p.repetitions * len(cfg_p.actions)
-    lead = shard.padded(cfg_p.repetitions)
-    reset, _ = pipe._batched(env)
-    p_lead = shard.put_batch(loop.per_robot(EnvParams.default(), lead))
-    state = reset(
-        shard.put_batch(jax.random.split(jax.random.PRNGKey(0), lead)), p_lead
-    )
-    starts = jax.tree_util.tree_map(lambda x: jnp.stack([x] * cfg_p.prefixes), state)
-    branch = pipe._branch_fn(env, shard.padded(rows) // shard.count(), shard.mesh())
-    jobs = shard.put_batch(
-        tuple(jnp.zeros(shard.padded(rows), jnp.int32) for _ in "tra")
-    )
-    programs.append(branch.lower(*shard.put_replicated((starts, p_lead)), *jobs))
+    assert sorted(calls) == ["_branch_fn", "_stream_fn"], sorted(calls)
+    programs = [fn.lower(*args) for fn, args in calls.values()]
+    b = int(calls["_stream_fn"][1][0].shape[0])  # the episode program's batch
     found = {op: 0 for op in COLLECTIVES}
+    entries = []  # each compiled module's ENTRY computations: its text was read
     for lowered in programs:
         text = lowered.compile().as_text()
+        entries.append(text.count("\nENTRY "))
         for op in COLLECTIVES:
             found[op] += len(re.findall(rf"\b{op}(-start)?\(", text))
-    report = dict(devices=shard.count(), collectives=found, batch=b)
+    report = dict(devices=shard.count(), collectives=found, batch=b, entries=entries)
     with open(os.path.join(out, "report.json"), "w") as f:
         json.dump(report, f)
 

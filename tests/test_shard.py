@@ -89,6 +89,7 @@ def test_sharded_programs_have_no_collectives(sharded):
     the compiled programs."""
     _, report = sharded
     assert report["batch"] % 4 == 0
+    assert report["entries"] == [1, 1]  # both programs' compiled text was read
     assert report["collectives"] == {
         "all-gather": 0,
         "all-reduce": 0,
