@@ -5,11 +5,13 @@ built by stormpy and written as DRN (mjx_standup.verify.explicit.write_drn). The
 in one run on one machine, for every label of the model (P=? [F label]):
 - Storm: a fresh process parses the DRN (`build_model_from_drn`) and checks every
   property (default engine), timed from the start of parsing to the answers;
-- ours in-process: `verify.check.check_file` (parse + certified host solve; its
-  imports done before the clock starts, as Storm's process imports stormpy first);
+- ours in-process: `verify.check.check_file` (parse + certified host solve) in a
+  fresh process, its imports done before the clock starts, as Storm's process
+  imports stormpy first;
 - ours end to end: `mjx-standup check FILE.drn --json` as a new process (wall
   time from the start, imports included), and `import stormpy` likewise.
-The answers are compared within our certified bound plus Storm's precision.
+Each side runs --repeat times (default 3), alternating; times are medians. The
+answers are compared within our certified bound plus Storm's precision.
 
     python -m benchmarks.bench_check --scale small --out check.json
     python -m benchmarks.bench_check --scale huge --out check_huge.json  # ~4M states
@@ -21,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -132,21 +135,41 @@ def run_ours_cli(path):
     return json.loads(proc.stdout), wall
 
 
-def run_ours_inprocess(path):
-    # What check_file imports on its first call, imported before the clock starts
-    # (Storm's parse+check does not count `import stormpy` either).
-    import mjx_standup.verify.pctl  # noqa: F401
-    from mjx_standup.verify.check import check_file
+OURS_SNIPPET = r"""
+import json, sys, time
+t0 = time.perf_counter()
+# What check_file imports on its first call, imported before the clock starts
+# (Storm's parse+check does not count `import stormpy` either).
+import mjx_standup.verify.pctl
+from mjx_standup.verify.check import check_file
+t_import = time.perf_counter() - t0
+t1 = time.perf_counter()
+fc = check_file(sys.argv[1])
+t_check = time.perf_counter() - t1
+print(json.dumps(dict(result=fc.as_dict(), import_s=t_import, parse_check_s=t_check)))
+"""
 
-    t0 = time.perf_counter()
-    fc = check_file(path)
-    return fc.as_dict(), time.perf_counter() - t0
+
+def run_ours_inprocess(path):
+    """Parse + check in a fresh process, imports apart, as Storm's is timed (a
+    process that had checked other models first would run this one warm)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", OURS_SNIPPET, path], capture_output=True, text=True
+    )
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"check failed on {path}: {proc.stderr[-400:]}")
+    out = json.loads(lines[-1])
+    return out["result"], out["parse_check_s"]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", choices=sorted(MODELS), nargs="+", default=["small"])
     ap.add_argument("--out")
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="fresh processes per side (median)"
+    )
     args = ap.parse_args(argv)
     import stormpy
 
@@ -157,9 +180,17 @@ def main(argv=None):
         for scale in args.scale:
             for name, file, consts in MODELS[scale]:
                 path, n, e = build_drn(name, file, consts, tmp)
-                storm = run_storm(path)
-                ours_ip, ip_s = run_ours_inprocess(path)
-                ours, wall = run_ours_cli(path)
+                # Fresh processes, alternating; medians of --repeat of each.
+                storms, ips, walls = [], [], []
+                for _ in range(args.repeat):
+                    storms.append(run_storm(path))
+                    ips.append(run_ours_inprocess(path)[1])
+                    ours, w = run_ours_cli(path)
+                    walls.append(w)
+                storm = dict(storms[0])
+                for k in ("parse_check_s", "process_wall_s", "import_s"):
+                    storm[k] = statistics.median(x[k] for x in storms)
+                ip_s, wall = statistics.median(ips), statistics.median(walls)
                 agree = all(
                     agrees_with_storm(ours["reach"][k], v, ours["bounds"][k])
                     for k, v in storm["values"].items()
@@ -188,6 +219,8 @@ def main(argv=None):
         cpus=os.cpu_count(),
         stormpy=stormpy.__version__,
         python=platform.python_version(),
+        repeat=args.repeat,
+        command="python -m benchmarks.bench_check " + " ".join(argv or sys.argv[1:]),
     )
     print(
         f"\n{'model':<14} {'states':>9} {'Storm parse+check':>18} "
