@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mjx_standup.verify import host
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 
 class PropertyError(ValueError):
@@ -171,7 +175,7 @@ def check(
     inits,
     epsilon: float = host.DEFAULT_EPSILON,
     rewards: np.ndarray | None = None,
-    matrix=None,
+    matrix: sp.csr_matrix | None = None,
     live: np.ndarray | None = None,
 ) -> host.ReachResult:
     """The value of `prop` from every state reachable from `inits`, certified.
