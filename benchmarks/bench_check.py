@@ -110,16 +110,22 @@ print(json.dumps(dict(values=out, import_s=t_import, parse_check_s=t_check,
 """
 
 
-def run_storm(path):
+def _run_snippet(code: str, path: str, who: str) -> tuple[dict, float]:
+    """(the JSON line a timing snippet printed, the process's wall seconds)."""
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-c", STORM_SNIPPET, path], capture_output=True, text=True
+        [sys.executable, "-c", code, path], capture_output=True, text=True
     )
     wall = time.perf_counter() - t0
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    if not lines:
-        raise SystemExit(f"storm failed on {path}: {proc.stderr[-400:]}")
-    return dict(json.loads(lines[-1]), process_wall_s=wall)
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"{who} failed on {path}: {proc.stderr[-400:]}")
+    return json.loads(lines[-1]), wall
+
+
+def run_storm(path):
+    out, wall = _run_snippet(STORM_SNIPPET, path, "storm")
+    return dict(out, process_wall_s=wall)
 
 
 def run_ours_cli(path):
@@ -137,30 +143,21 @@ def run_ours_cli(path):
 
 OURS_SNIPPET = r"""
 import json, sys, time
-t0 = time.perf_counter()
 # What check_file imports on its first call, imported before the clock starts
 # (Storm's parse+check does not count `import stormpy` either).
 import mjx_standup.verify.pctl
 from mjx_standup.verify.check import check_file
-t_import = time.perf_counter() - t0
 t1 = time.perf_counter()
-fc = check_file(sys.argv[1])
-t_check = time.perf_counter() - t1
-print(json.dumps(dict(result=fc.as_dict(), import_s=t_import, parse_check_s=t_check)))
+check_file(sys.argv[1])
+print(json.dumps(dict(parse_check_s=time.perf_counter() - t1)))
 """
 
 
-def run_ours_inprocess(path):
-    """Parse + check in a fresh process, imports apart, as Storm's is timed (a
-    process that had checked other models first would run this one warm)."""
-    proc = subprocess.run(
-        [sys.executable, "-c", OURS_SNIPPET, path], capture_output=True, text=True
-    )
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    if proc.returncode != 0 or not lines:
-        raise SystemExit(f"check failed on {path}: {proc.stderr[-400:]}")
-    out = json.loads(lines[-1])
-    return out["result"], out["parse_check_s"]
+def run_ours_inprocess(path) -> float:
+    """Seconds of parse + check in a fresh process, imports apart, as Storm's is
+    timed (a process that had checked other models first would run this one
+    warm)."""
+    return _run_snippet(OURS_SNIPPET, path, "check")[0]["parse_check_s"]
 
 
 def main(argv=None):
@@ -184,7 +181,7 @@ def main(argv=None):
                 storms, ips, walls = [], [], []
                 for _ in range(args.repeat):
                     storms.append(run_storm(path))
-                    ips.append(run_ours_inprocess(path)[1])
+                    ips.append(run_ours_inprocess(path))
                     ours, w = run_ours_cli(path)
                     walls.append(w)
                 storm = dict(storms[0])
