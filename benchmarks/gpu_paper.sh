@@ -15,6 +15,9 @@
 #                                    # streamed and in lockstep (same seeds)
 #   bash benchmarks/gpu_paper.sh stream1 # its 6-minute form: the pipe on the cores,
 #                                    # one learning batch on MJX and on MuJoCo C
+#   bash benchmarks/gpu_paper.sh paper   # pipe, learn, sweep on MuJoCo C + GPU,
+#                                    # going on from the last call (resumable;
+#                                    # PRESET=tiny tries it on a CPU in a minute)
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
@@ -72,6 +75,13 @@ stage() {
 # machine that stayed warm): a statespace's parts, a learning run's checkpoint.
 pipe_resume() { [ -f "$1/pipe_parts.npz" ] && echo --resume; }
 learn_resume() { [ -f "$1/checkpoint.npz" ] && echo --resume; }
+sweep_resume() { [ -f "$1/monitor/checkpoint.npz" ] && echo --resume; }
+# Whether a learning run of preset $P is complete: all its batches in metrics.
+P=${PRESET:-paper}
+learned() {
+  [ "$(grep -c . "$1/metrics.jsonl" 2>/dev/null)" -ge "$(python3 -c "from \
+mjx_standup import presets; print(presets.get('$P').learn.n_batches)")" ]
+}
 
 pack() {
   log "pack"
@@ -181,10 +191,31 @@ sweep)
     stage learn 100 $MJX learn --preset paper --episodes 16384 --checkpoint-every 1 \
       --out runs/gpu/learn --json
   fi
-  resume=""
-  [ -f runs/gpu/sweep/checkpoint.npz ] && resume="--resume"
   stage sweep 560 $MJX sweep --preset paper --run runs/gpu/learn \
-    --out runs/gpu/sweep $resume
+    --out runs/gpu/sweep $(sweep_resume runs/gpu/sweep)
+  ;;
+paper)
+  # The whole paper pipeline with the physics on MuJoCo C over the host's cores
+  # and Q, the counts and verify on the GPU (C outran MJX on this host,
+  # BENCHMARKS.md), resumable across calls: each call goes on from what the last
+  # left in runs/gpu (carry it back): the pipe, then 100K learning episodes, then
+  # the sweep. MJX_PEER=SECONDS first times two MJX learning batches on the same
+  # pipe and seed (runs/gpu/learn_mjx), the peer of the C learning numbers.
+  [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
+    statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
+  if [ "${MJX_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_mjx/metrics.jsonl ] &&
+    [ -f runs/gpu/learn/states.npz ]; then
+    mkdir -p runs/gpu/learn_mjx
+    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json runs/gpu/learn_mjx/
+    stage learn_mjx "$MJX_PEER" $MJX --backend mjx learn --preset $P \
+      --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_mjx --json
+  fi
+  learned runs/gpu/learn || stage learn_c 600 $MJX --backend mujoco learn \
+    --preset $P --checkpoint-every 1 --out runs/gpu/learn --json \
+    $(learn_resume runs/gpu/learn)
+  learned runs/gpu/learn && stage sweep 600 $MJX --backend mujoco sweep \
+    --preset $P --run runs/gpu/learn --out runs/gpu/sweep \
+    $(sweep_resume runs/gpu/sweep)
   ;;
 short)
   # Shares of LIMIT: pipe 30 %, learn 24 %, sweep 33 %, reliability 13 %.

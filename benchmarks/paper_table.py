@@ -10,8 +10,9 @@ files are absent reads "not measured"):
   `result.seconds`, the backend it ran on); target ≤ 60 s;
 - learning: `<run>/metrics.jsonl` (episodes over the batches' seconds) of every
   run directory; target 100K episodes ≤ 5 min, ≥ 333.3 episodes/s;
-- the sweep: `<run>/*/iterations.jsonl` (each iteration's wall seconds, shared by
-  the scenarios it played, summed), projected to the configured iterations where
+- the sweep: `<run>/**/iterations.jsonl` (each iteration's wall seconds, shared by
+  the scenarios it played, summed; and its check + repair seconds over the
+  scenarios it checked), projected to the configured iterations where
   scenarios were still running; target the paper's whole sweep (27 scenarios ×
   10 iterations × 50 episodes) ≤ 600 s;
 - check + repair per scenario-iteration: `sweep_verify_*.json` (batched, warm);
@@ -154,18 +155,23 @@ def sweep_rows(run: str) -> list[dict]:
     for d in sorted(
         {
             os.path.dirname(os.path.dirname(p))
-            for p in glob.glob(os.path.join(run, "*", "*", "iterations.jsonl"))
+            for p in glob.glob(
+                os.path.join(run, "**", "iterations.jsonl"), recursive=True
+            )
         }
     ):
         cfg = _load(os.path.join(d, "config.json")) or {}
         planned = (cfg.get("monitor") or {}).get("iterations")
         per_it: dict[int, float] = {}
+        check: dict[int, tuple[float, int]] = {}  # iteration: (seconds, scenarios)
         stopped = running = 0
         for p in glob.glob(os.path.join(d, "*", "iterations.jsonl")):
             rows = _jsonl(p)
             for r in rows:
                 per_it[r["iteration"]] = max(per_it.get(r["iteration"], 0.0),
                                              r.get("seconds", 0.0))  # fmt: skip
+                if r.get("checked"):
+                    check[r["iteration"]] = (r["check_seconds"], r["checked"])
             if rows and rows[-1].get("stop"):
                 stopped += 1
             else:
@@ -187,6 +193,15 @@ def sweep_rows(run: str) -> list[dict]:
             scenarios=stopped + running, scenarios_stopped=stopped,
             device=cfg.get("device"), source=os.path.relpath(d, run),
         ))  # fmt: skip
+        if check:  # the sweep's own check + repair, per scenario and iteration
+            sec = sum(t for t, _ in check.values())
+            n = sum(k for _, k in check.values())
+            out.append(_row(
+                f"check + repair per scenario-iteration, in the sweep "
+                f"({n} scenario-iterations, first included)",
+                sec / n, "s", VERIFY_TARGET_S, False, measured_s=sec,
+                device=cfg.get("device"), source=os.path.relpath(d, run),
+            ))  # fmt: skip
     return out
 
 

@@ -43,12 +43,17 @@ def run(tmp_path):
     _write(f"{r}/learn_c/metrics.jsonl", [
         dict(outcomes={k: v * 1024 for k, v in out.items()}, episodes_per_s=160.0),
     ], lines=True)  # fmt: skip
-    _write(f"{r}/sweep/config.json", dict(monitor=dict(iterations=10, episodes=50)))
-    _write(f"{r}/sweep/a/iterations.jsonl", [
-        dict(iteration=0, seconds=30.0), dict(iteration=1, seconds=20.0, stop="bound"),
+    # as `mjx-standup sweep --out runs/gpu/sweep` writes it: RUN/monitor/<slug>/;
+    # every scenario of an iteration carries the iteration's check seconds
+    mon = f"{r}/sweep/monitor"
+    _write(f"{mon}/config.json", dict(monitor=dict(iterations=10, episodes=50)))
+    _write(f"{mon}/a/iterations.jsonl", [
+        dict(iteration=0, seconds=30.0, check_seconds=6.0, checked=2),
+        dict(iteration=1, seconds=20.0, stop="bound", check_seconds=3.0, checked=2),
     ], lines=True)  # fmt: skip
-    _write(f"{r}/sweep/b/iterations.jsonl", [
-        dict(iteration=0, seconds=31.0), dict(iteration=1, seconds=21.0),
+    _write(f"{mon}/b/iterations.jsonl", [
+        dict(iteration=0, seconds=31.0, check_seconds=6.0, checked=2),
+        dict(iteration=1, seconds=21.0, check_seconds=3.0, checked=2),
     ], lines=True)  # fmt: skip
     _write(f"{r}/sweep_verify_9.json", dict(
         states=54268, scenarios=9, per_scenario_batched_first_s=4.0,
@@ -76,6 +81,10 @@ def test_each_row_against_its_target(run):
     # the slower scenario's seconds per iteration: 31 + 21, then 8 more at 26 s
     assert sweep["measured_s"] == 52.0 and sweep["today"] == pytest.approx(260.0)
     assert sweep["met"] and sweep["scenarios_stopped"] == 1
+    # (6 + 3) s over 2 + 2 scenario-iterations checked
+    check = rows["check + repair per scenario-iteration, in the sweep (4 "
+                 "scenario-iterations, first included)"]  # fmt: skip
+    assert check["today"] == pytest.approx(2.25) and check["gap"] == 2.25
     verify = rows["check + repair per scenario-iteration, 54268 states, 9 scenarios "
                   "batched"]  # fmt: skip
     assert verify["today"] == 4.0 and not verify["warm"] and verify["gap"] == 4.0
@@ -87,7 +96,7 @@ def test_missing_files_read_not_measured_and_the_cli_writes_json(run, tmp_path):
     out = str(tmp_path / "table.json")
     assert T.main([run, "--out", out]) == 0
     rows = json.load(open(out))["rows"]
-    v = [r for r in rows if r["row"].startswith("check + repair")]
+    v = [r for r in rows if r["row"].endswith("scenarios batched")]
     assert len(v) == 1 and v[0]["today"] is None and v[0]["note"] == "not measured"
     assert "not measured" in T.markdown(rows)
 

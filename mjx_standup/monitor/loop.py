@@ -395,6 +395,7 @@ class _Monitor:
                     f"{g + 1}/{n} ({self.scenarios[g].fault})"
                 )
             checked[g] = self.check_and_repair(g, it, st.policies[g], st.counts[g])
+        check_seconds = time.perf_counter() - t0  # all scenarios' check + repair
         if status is not None:
             status(f"iteration {it + 1}/{total_its}: {self.group.size} episodes")
         playing = [checked[g].repaired if g in checked else p for g, p in
@@ -427,6 +428,8 @@ class _Monitor:
                 stop=reason.label if reason else None,
                 counts_rows=int(st.counts[g].size),
                 counts_overflow=float(st.counts[g].overflow),
+                check_seconds=check_seconds,
+                checked=len(checked),
             )
             self.files[g].append(row, c.extra)
             st.reasons[g] = int(reason)
