@@ -105,3 +105,38 @@ def test_a_missing_directory_is_one_line_and_exit_2(tmp_path, capsys):
     assert T.main([str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is not a directory" in err[0]
+
+
+def test_paper_results_copies_the_small_files_and_says_how_far_the_run_got(
+    run, tmp_path, capsys
+):
+    from benchmarks import paper_results as R
+
+    mon = f"{run}/sweep/monitor"
+    _write(f"{mon}/config.json", dict(
+        monitor=dict(iterations=10, episodes=50), device="MuJoCo C, 16 threads",
+        backend="mujoco", versions=dict(jax="0.11.2"),
+        scenarios=[dict(iterations=None), dict(iterations=20)],
+    ))  # fmt: skip
+    with open(f"{mon}/summary.md", "w") as f:
+        f.write("| case | verdict |\n|---|---|\n| none | **unaffected** |\n")
+    out = str(tmp_path / "paper")
+    assert R.main([run, "--out", out, "--command", "bash x", "--date", "D"]) == 0
+    text = open(f"{out}/README.md").read()
+    # a: 2 rows, stopped; b: 2 of 20 rows: 4 of 30 planned scenario-iterations
+    assert "(partial)" in text and "4 of at most 30 scenario-iterations" in text
+    assert "1 scenarios stopped" in text and "| none | **unaffected** |" in text
+    # learning: 6,144 episodes in 4096/40 + 2048/80 = 128 s; last batch 512 goal
+    # of 2,048
+    assert "6,144 episodes in 2 batches, 48.0 episodes/s" in text
+    assert "goal rate of the last batch 0.250" in text
+    assert sorted(os.listdir(f"{out}/scenarios")) == ["a", "b"]
+    assert os.listdir(f"{out}/scenarios/a") == ["iterations.jsonl"]
+    assert os.path.exists(f"{out}/learn/metrics.jsonl")
+    # a run without a sweep: one line, exit 2, nothing written
+    os.remove(f"{mon}/summary.md")
+    assert R.main([run, "--out", str(tmp_path / "p2"), "--command", "c",
+                   "--date", "D"]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "summary.md is missing" in err[0]
+    assert not os.path.exists(tmp_path / "p2")

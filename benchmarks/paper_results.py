@@ -1,0 +1,140 @@
+"""The small files of a paper-scale GPU run, into the repository (issue 12, item 6).
+
+`benchmarks/gpu_paper.sh paper` leaves a run directory (`runs/gpu`, packed as
+`results.tar.gz`, large arrays left out) holding the learning run (`learn/`) and the
+sweep (`sweep/monitor/`). This copies what a reader needs and nothing large into
+`--out` (default docs/results/paper): the sweep's summary (markdown and JSON), its
+config, every scenario's iterations (CSV, JSONL) and figures, the learning run's
+config and per-batch metrics, the call's table of numbers against targets, and a
+README.md that says when, on what, with which command, and how complete the run
+is (iterations done against planned, scenarios stopped).
+
+    python -m benchmarks.paper_results RUN_DIR --command "bash ..." --date 2026-12-19
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shutil
+import sys
+
+SCENARIO_FILES = ("iterations.csv", "iterations.jsonl", "outcomes.png",
+                  "probabilities.png")  # fmt: skip
+
+
+def _jsonl(path: str) -> list[dict]:
+    with open(path) as f:
+        return [json.loads(x) for x in f if x.strip()]
+
+
+def progress(monitor: str) -> dict:
+    """Iterations done and planned, scenarios stopped, from a sweep's files."""
+    cfg = json.load(open(os.path.join(monitor, "config.json")))
+    planned = done = stopped = 0
+    scenarios = cfg.get("scenarios") or []
+    for d in sorted(glob.glob(os.path.join(monitor, "*", "iterations.jsonl"))):
+        rows = _jsonl(d)
+        done += len(rows)
+        stopped += bool(rows and rows[-1].get("stop"))
+    for s in scenarios:
+        planned += s.get("iterations") or cfg["monitor"]["iterations"]
+    return dict(scenarios=len(scenarios), stopped=stopped, iterations_done=done,
+                iterations_planned=planned)  # fmt: skip
+
+
+def learning(learn: str) -> dict:
+    rows = _jsonl(os.path.join(learn, "metrics.jsonl"))
+    last = rows[-1]["outcomes"] if rows else {}
+    n = max(sum(last.values()), 1)
+    return dict(
+        batches=len(rows),
+        episodes=sum(sum(r["outcomes"].values()) for r in rows),
+        episodes_per_s=(
+            sum(sum(r["outcomes"].values()) for r in rows)
+            / sum(sum(r["outcomes"].values()) / r["episodes_per_s"] for r in rows)
+            if rows else None
+        ),
+        last_batch_goal_rate=last.get("goal", 0) / n,
+    )  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", help="the unpacked run directory (runs/gpu)")
+    ap.add_argument("--out", default="docs/results/paper")
+    ap.add_argument("--command", required=True, help="the command(s) that ran")
+    ap.add_argument("--date", required=True)
+    args = ap.parse_args(argv)
+    monitor = os.path.join(args.run, "sweep", "monitor")
+    learn = os.path.join(args.run, "learn")
+    for need in (
+        os.path.join(monitor, "summary.md"),
+        os.path.join(learn, "metrics.jsonl"),
+    ):
+        if not os.path.exists(need):
+            print(f"paper_results: error: {need} is missing", file=sys.stderr)
+            return 2
+    os.makedirs(args.out, exist_ok=True)
+    for name in ("summary.md", "summary.json", "config.json"):
+        if os.path.exists(os.path.join(monitor, name)):
+            shutil.copy(os.path.join(monitor, name), os.path.join(args.out, name))
+    for d in sorted(glob.glob(os.path.join(monitor, "*", ""))):
+        slug = os.path.basename(os.path.dirname(d))
+        os.makedirs(os.path.join(args.out, "scenarios", slug), exist_ok=True)
+        for name in SCENARIO_FILES:
+            if os.path.exists(os.path.join(d, name)):
+                dst = os.path.join(args.out, "scenarios", slug, name)
+                shutil.copy(os.path.join(d, name), dst)
+    os.makedirs(os.path.join(args.out, "learn"), exist_ok=True)
+    for name in ("config.json", "metrics.jsonl"):
+        shutil.copy(os.path.join(learn, name), os.path.join(args.out, "learn", name))
+    table = os.path.join(args.run, "table.md")
+    cfg = json.load(open(os.path.join(monitor, "config.json")))
+    prog, lrn = progress(monitor), learning(learn)
+    complete = prog["iterations_done"] >= prog["iterations_planned"] or (
+        prog["stopped"] == prog["scenarios"]
+    )
+    lines = [
+        "# The paper's sweep at full scale" + ("" if complete else " (partial)"),
+        "",
+        f"Run {args.date} on {cfg.get('device')} (simulation backend "
+        f"{cfg.get('backend')}); versions {json.dumps(cfg.get('versions'))}.",
+        "",
+        "```",
+        args.command,
+        "```",
+        "",
+        f"Learning: {lrn['episodes']:,} episodes in {lrn['batches']} batches, "
+        f"{lrn['episodes_per_s']:.1f} episodes/s; goal rate of the last batch "
+        f"{lrn['last_batch_goal_rate']:.3f}.",
+        f"Sweep: {prog['scenarios']} scenarios, {prog['iterations_done']} of at most "
+        f"{prog['iterations_planned']} scenario-iterations run, {prog['stopped']} "
+        "scenarios stopped by their rule"
+        + (
+            "."
+            if complete
+            else "; the run was cut off before the end, so rows "
+            "are of the iterations it reached."
+        ),  # fmt: skip
+        "",
+        open(os.path.join(monitor, "summary.md")).read().strip(),
+        "",
+    ]
+    if os.path.exists(table):
+        lines += ["## The call's numbers against issue 12's targets", "",
+                  open(table).read().strip(), ""]  # fmt: skip
+    lines += [
+        "Files: `summary.*`, `config.json` (the sweep), `scenarios/<case>/` "
+        "(iterations and figures), `learn/` (learning config and metrics)."
+    ]
+    with open(os.path.join(args.out, "README.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {args.out}/README.md ({'complete' if complete else 'partial'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
