@@ -76,11 +76,17 @@ stage() {
 pipe_resume() { [ -f "$1/pipe_parts.npz" ] && echo --resume; }
 learn_resume() { [ -f "$1/checkpoint.npz" ] && echo --resume; }
 sweep_resume() { [ -f "$1/monitor/checkpoint.npz" ] && echo --resume; }
-# Whether a learning run of preset $P is complete: all its batches in metrics.
+# Whether the learning run in $1 is complete: every batch its config.json names
+# in its metrics (no JAX imported to find out).
 P=${PRESET:-paper}
 learned() {
-  [ "$(grep -c . "$1/metrics.jsonl" 2>/dev/null)" -ge "$(python3 -c "from \
-mjx_standup import presets; print(presets.get('$P').learn.n_batches)")" ]
+  python3 - "$1" <<'PY' 2>/dev/null
+import json, sys
+learn = json.load(open(f"{sys.argv[1]}/config.json"))["learn"]
+with open(f"{sys.argv[1]}/metrics.jsonl") as f:
+    done = sum(1 for x in f if x.strip())
+sys.exit(done < -(-learn["episodes"] // learn["batch"]))
+PY
 }
 
 pack() {
