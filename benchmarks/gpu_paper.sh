@@ -47,11 +47,22 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # same warm machine (learn, then sweep) reuses the programs the first compiled.
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/runs/gpu/jax_cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-1}
+# The device has JAX but not MuJoCo: carry .whl_sim with the Python 3.12 wheels of
+# mujoco, mujoco-mjx and trimesh (MJX imports it), fetched here by
+#   pip download --no-deps --only-binary=:all: --python-version 3.12 \
+#     --implementation cp --platform manylinux_2_28_x86_64 -d .whl_sim \
+#     mujoco==3.17.0 mujoco-mjx==3.17.0 trimesh
 if [ -d .whl_sim ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir \
     --upgrade --target /tmp/site .whl_sim/*.whl || exit 1
 fi
 export PYTHONPATH=/tmp/site:$PWD
+# One line and no stage run when MuJoCo or MJX cannot be imported (a missing
+# wheel), instead of every stage failing on it.
+if ! err=$(python3 -c "import mujoco.mjx" 2>&1); then
+  echo "gpu_paper.sh: cannot import mujoco.mjx: ${err##*$'\n'}" | tee -a "$OUT/log.txt"
+  exit 2
+fi
 MJX="python3 -m mjx_standup.cli"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
