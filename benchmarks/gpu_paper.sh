@@ -30,10 +30,12 @@
 # `sweep` learns a short run first.
 # Every stage logs to $OUT/log.txt; its JSON and the run's small files are packed
 # into $OUT/results.tar.gz at the end (also after a stage ran out of time), with
-# issue 12's table of each number against its target in $OUT/table.md, and the
-# small files a later call can resume from in $OUT/resume (copied back into
-# runs/gpu and carried, a new machine skips a pipe that is done or half done). The run
-# directory runs/gpu stays on a warm machine for the next call.
+# issue 12's table of each number against its target in $OUT/table.md, and what a
+# later call on another machine can go on from in $OUT/resume.tar (the pipe, the
+# learning checkpoint compressed, the sweep's; benchmarks/gpu_resume.py): copy it
+# to runs/resume.tar here and carry that path (never runs/gpu itself, which would
+# replace a warm machine's newer state); it is unpacked at the start without
+# overwriting anything. The run directory runs/gpu stays on a warm machine.
 set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT" runs/gpu
@@ -108,16 +110,16 @@ pack() {
     >"$OUT/table.md" 2>>"$OUT/log.txt"
   tar -czf "$OUT/results.tar.gz" --exclude='*.npy' --exclude='counts.npz' --exclude=jax_cache \
     --exclude='checkpoint.npz' --exclude='states.npz' -C runs gpu 2>/dev/null
-  # What a call on another machine can go on from, if small: a pipe's states or
-  # the parts of one cut off. Copy $OUT/resume to runs/gpu here and carry it.
-  local f rel
-  for f in runs/gpu/*/states.npz runs/gpu/*/pipe_parts.npz runs/gpu/*/config.json; do
-    [ -f "$f" ] && [ "$(stat -c %s "$f")" -lt 20000000 ] || continue
-    rel=${f#runs/gpu/}
-    mkdir -p "$OUT/resume/$(dirname "$rel")" && cp "$f" "$OUT/resume/$rel"
-  done
+  # What a call on another machine can go on from (≤ 15 MiB; what does not fit
+  # is named in the log). Copy it to runs/resume.tar here and carry that.
+  python3 -m benchmarks.gpu_resume pack runs/gpu "$OUT/resume.tar" 2>>"$OUT/log.txt"
 }
 trap pack EXIT
+# A fresh machine goes on from the carried state of an earlier call.
+if [ -f runs/resume.tar ]; then
+  python3 -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu 2>&1 |
+    tee -a "$OUT/log.txt"
+fi
 
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$OUT/log.txt"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
