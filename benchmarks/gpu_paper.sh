@@ -217,9 +217,11 @@ paper)
   # The whole paper pipeline with the physics on MuJoCo C over the host's cores
   # and Q, the counts and verify on the GPU (C outran MJX on this host,
   # BENCHMARKS.md), resumable across calls: each call goes on from what the last
-  # left in runs/gpu (carry it back): the pipe, then 100K learning episodes, then
-  # the sweep. MJX_PEER=SECONDS first times two MJX learning batches on the same
-  # pipe and seed (runs/gpu/learn_mjx), the peer of the C learning numbers.
+  # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
+  # the pipe, then 100K learning episodes, then the sweep. MJX_PEER=SECONDS first
+  # times two MJX learning batches on the same pipe and seed (runs/gpu/learn_mjx),
+  # the peer of the C learning numbers. Leave LIMIT ≥ 40 s under the call's
+  # timeout: the end packs the results and resume.tar (≤ 30 s of compression).
   [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
     statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   if [ "${MJX_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_mjx/metrics.jsonl ] &&

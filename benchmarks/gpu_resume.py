@@ -10,7 +10,8 @@ a resumed call reads, in this order until the tar would pass `--limit` bytes: th
 pipe (`states.npz` or the parts of a cut pipe, `config.json`), then learning
 (`checkpoint.npz` re-saved compressed, `metrics.jsonl`), then a sweep's monitor
 directory (its `checkpoint.npz` compressed, `config.json`, every scenario's
-iterations). Whatever did not fit is listed on stderr.
+iterations). Whatever did not fit, or was not reached within `--seconds`, is
+listed on stderr.
 
 `unpack TAR RUNS` puts them back, never over a file that is already there (a warm
 machine keeps its own, newer state), and rewrites a learning run's `q.npy` and
@@ -29,6 +30,7 @@ import io
 import os
 import sys
 import tarfile
+import time
 
 import numpy as np
 
@@ -73,12 +75,20 @@ def _groups(runs: str) -> list[list[tuple[str, str]]]:
     return [g for g in out if g]
 
 
-def pack(runs: str, tar_path: str, limit: int = LIMIT) -> tuple[list[str], list[str]]:
-    """(names packed, names left out for the size limit)."""
+def pack(
+    runs: str, tar_path: str, limit: int = LIMIT, seconds: float = 30.0
+) -> tuple[list[str], list[str]]:
+    """(names packed, names left out for the size limit or, once `seconds` have
+    passed, for time: a call's end must not run past its limit, and a sweep's
+    checkpoint holds a σ table per scenario, about 90 MB each at paper size)."""
     packed, left = [], []
     size = 1024  # the tar's end blocks
+    t0 = time.perf_counter()
     with tarfile.open(tar_path, "w") as tar:
-        for grp in _groups(runs):
+        for i, grp in enumerate(_groups(runs)):
+            if i and time.perf_counter() - t0 > seconds:  # the first always
+                left += [n for _, n in grp]
+                continue
             data = [
                 _compressed(p) if n.endswith(".npz") else open(p, "rb").read()
                 for p, n in grp
@@ -143,6 +153,8 @@ def main(argv=None) -> int:
     p.add_argument("runs")
     p.add_argument("tar")
     p.add_argument("--limit", type=int, default=LIMIT, help="bytes")
+    p.add_argument("--seconds", type=float, default=30.0,
+                   help="start no group of files after this long")  # fmt: skip
     u = sub.add_parser("unpack")
     u.add_argument("tar")
     u.add_argument("runs")
@@ -151,11 +163,11 @@ def main(argv=None) -> int:
         if not os.path.isdir(args.runs):
             print(f"gpu_resume: error: {args.runs} is not a directory", file=sys.stderr)
             return 2
-        packed, left = pack(args.runs, args.tar, args.limit)
+        packed, left = pack(args.runs, args.tar, args.limit, args.seconds)
         print(f"packed {len(packed)} files into {args.tar}", file=sys.stderr)
         if left:
-            print(f"left out (over {args.limit} bytes): {', '.join(left)}",
-                  file=sys.stderr)  # fmt: skip
+            print(f"left out (over {args.limit} bytes or {args.seconds:g} s): "
+                  f"{', '.join(left)}", file=sys.stderr)  # fmt: skip
         return 0
     if not os.path.isfile(args.tar) or not tarfile.is_tarfile(args.tar):
         print(f"gpu_resume: error: {args.tar} is not a tar file", file=sys.stderr)

@@ -93,3 +93,12 @@ def test_unpack_never_overwrites_and_the_limit_drops_the_least_needed(
     assert R.main(["pack", str(tmp_path / "nope"), tar]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and all("gpu_resume: error:" in ln for ln in lines)
+
+
+def test_no_group_is_started_after_the_time_budget(runs, tmp_path):
+    root, _ = runs
+    tar = str(tmp_path / "resume.tar")
+    packed, left = R.pack(str(root), tar, seconds=0.0)
+    # the first group starts at once; none after it
+    assert packed == ["learn/states.npz", "learn/config.json"]
+    assert "learn/checkpoint.npz" in left and "sweep/monitor/checkpoint.npz" in left
