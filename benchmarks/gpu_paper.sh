@@ -220,8 +220,9 @@ paper)
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
   # the pipe, then 100K learning episodes, then the sweep. MJX_PEER=SECONDS first
   # times two MJX learning batches on the same pipe and seed (runs/gpu/learn_mjx),
-  # the peer of the C learning numbers. Leave LIMIT ≥ 40 s under the call's
-  # timeout: the end packs the results and resume.tar (≤ 30 s of compression).
+  # the peer of the C learning numbers. Leave LIMIT ≥ 60 s under the call's
+  # timeout: the end packs the results and resume.tar (a paper sweep's σ tables
+  # take about 30 s to compress, started within the first 30 s).
   [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
     statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   if [ "${MJX_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_mjx/metrics.jsonl ] &&
