@@ -114,13 +114,10 @@ def _learning_files(run: str) -> bool:
         return False
     from mjx_standup import files
     from mjx_standup.learn import counts as M
+    from mjx_standup.learn.run import save_learned
 
     z = files.load_npz(ckpt)
-    counts = M.Counts.from_table_arrays(z)
-    files.write_with(os.path.join(run, "q.npy"), lambda f: np.save(f, z["q"]))
-    files.save_counts(
-        os.path.join(run, "counts.npz"), counts.arrays(), float(counts.overflow)
-    )
+    save_learned(run, z["q"], M.Counts.from_table_arrays(z))
     return True
 
 

@@ -21,13 +21,10 @@ import os
 import shutil
 import sys
 
+from benchmarks.paper_table import learning_rate, read_jsonl
+
 SCENARIO_FILES = ("iterations.csv", "iterations.jsonl", "outcomes.png",
                   "probabilities.png")  # fmt: skip
-
-
-def _jsonl(path: str) -> list[dict]:
-    with open(path) as f:
-        return [json.loads(x) for x in f if x.strip()]
 
 
 def progress(monitor: str) -> dict:
@@ -36,7 +33,7 @@ def progress(monitor: str) -> dict:
     planned = done = stopped = 0
     scenarios = cfg.get("scenarios") or []
     for d in sorted(glob.glob(os.path.join(monitor, "*", "iterations.jsonl"))):
-        rows = _jsonl(d)
+        rows = read_jsonl(d)
         done += len(rows)
         stopped += bool(rows and rows[-1].get("stop"))
     for s in scenarios:
@@ -46,19 +43,15 @@ def progress(monitor: str) -> dict:
 
 
 def learning(learn: str) -> dict:
-    rows = _jsonl(os.path.join(learn, "metrics.jsonl"))
+    rows = read_jsonl(os.path.join(learn, "metrics.jsonl"))
     last = rows[-1]["outcomes"] if rows else {}
-    n = max(sum(last.values()), 1)
+    episodes, rate = learning_rate(rows)
     return dict(
         batches=len(rows),
-        episodes=sum(sum(r["outcomes"].values()) for r in rows),
-        episodes_per_s=(
-            sum(sum(r["outcomes"].values()) for r in rows)
-            / sum(sum(r["outcomes"].values()) / r["episodes_per_s"] for r in rows)
-            if rows else None
-        ),
-        last_batch_goal_rate=last.get("goal", 0) / n,
-    )  # fmt: skip
+        episodes=episodes,
+        episodes_per_s=rate,
+        last_batch_goal_rate=last.get("goal", 0) / max(sum(last.values()), 1),
+    )
 
 
 def main(argv=None) -> int:

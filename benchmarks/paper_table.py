@@ -45,7 +45,8 @@ def _load(path):
         return None
 
 
-def _jsonl(path):
+def read_jsonl(path) -> list[dict]:
+    """The JSON lines of a file ([] when it is missing or unreadable)."""
     try:
         with open(path) as f:
             return [json.loads(x) for x in f if x.strip()]
@@ -80,7 +81,7 @@ def physics_rows(run: str) -> list[dict]:
                 computed=r.get("mjx_computed_steps_s"), device=d.get("device"),
                 source=f"bench_sim_{dtype}.json",
             ))  # fmt: skip
-    levers = _jsonl(os.path.join(run, "levers.jsonl"))
+    levers = read_jsonl(os.path.join(run, "levers.jsonl"))
     cpeer = _load(os.path.join(run, "c4096.json"))
     c = None
     if cpeer and cpeer.get("rows"):
@@ -126,23 +127,29 @@ def pipe_rows(run: str) -> list[dict]:
     return out
 
 
+def learning_rate(lines: list[dict]) -> tuple[int, float | None]:
+    """(episodes, episodes/s) of a learning run's metrics lines: all its episodes
+    over the sum of its batches' seconds."""
+    sizes = [sum(ln["outcomes"].values()) for ln in lines]
+    seconds = sum(n / ln["episodes_per_s"] for n, ln in zip(sizes, lines)
+                  if ln.get("episodes_per_s"))  # fmt: skip
+    return sum(sizes), (sum(sizes) / seconds if seconds else None)
+
+
 def learn_rows(run: str) -> list[dict]:
     out = []
     for d in _runs(run):
-        lines = _jsonl(os.path.join(d, "metrics.jsonl"))
+        lines = read_jsonl(os.path.join(d, "metrics.jsonl"))
         cfg = _load(os.path.join(d, "config.json")) or {}
         if not lines:
             continue
-        sizes = [sum(ln["outcomes"].values()) for ln in lines]
-        seconds = sum(n / ln["episodes_per_s"] for n, ln in zip(sizes, lines)
-                      if ln.get("episodes_per_s"))  # fmt: skip
-        rate = sum(sizes) / seconds if seconds else None
+        episodes, rate = learning_rate(lines)
         backend = cfg.get("learn_backend", cfg.get("backend", "?"))
         lock = (cfg.get("learn") or {}).get("lockstep")
         out.append(_row(
             f"learn --preset {cfg.get('preset', '?')} ({backend}"
             f"{', lockstep' if lock else ''})",
-            rate, "episodes/s", LEARN_TARGET, True, episodes=sum(sizes),
+            rate, "episodes/s", LEARN_TARGET, True, episodes=episodes,
             batches=len(lines),
             projected_100k_s=100_000 / rate if rate else None,
             device=cfg.get("learn_device"), source=os.path.relpath(d, run),
@@ -166,7 +173,7 @@ def sweep_rows(run: str) -> list[dict]:
         check: dict[int, tuple[float, int]] = {}  # iteration: (seconds, scenarios)
         stopped = running = 0
         for p in glob.glob(os.path.join(d, "*", "iterations.jsonl")):
-            rows = _jsonl(p)
+            rows = read_jsonl(p)
             for r in rows:
                 per_it[r["iteration"]] = max(per_it.get(r["iteration"], 0.0),
                                              r.get("seconds", 0.0))  # fmt: skip

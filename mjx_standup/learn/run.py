@@ -59,15 +59,21 @@ def config_from_dict(d: dict) -> loop.LearnConfig:
     return loop.LearnConfig(**d)
 
 
+def save_learned(run, q, counts: M.Counts) -> None:
+    """q.npy and counts.npz: what `load_learned` (and so a sweep) reads."""
+    q = np.asarray(q)
+    files.write_with(os.path.join(run, "q.npy"), lambda f: np.save(f, q))
+    files.save_counts(
+        os.path.join(run, "counts.npz"), counts.arrays(), float(counts.overflow)
+    )
+
+
 def _save_checkpoint(run, batch, q, counts: M.Counts, actions: int):
     q = np.asarray(q)
     arrays = dict(batch=np.int64(batch), q=q)
     arrays.update(counts.table_arrays())
     arrays.update(actions=np.int64(actions))
-    files.write_with(os.path.join(run, "q.npy"), lambda f: np.save(f, q))
-    files.save_counts(
-        os.path.join(run, "counts.npz"), counts.arrays(), float(counts.overflow)
-    )
+    save_learned(run, q, counts)
     files.save_npz(os.path.join(run, "checkpoint.npz"), **arrays)
 
 
