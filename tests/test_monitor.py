@@ -28,6 +28,7 @@ from mjx_standup.monitor import (
 )
 from mjx_standup.monitor.store import load_checkpoint
 from mjx_standup.sim.faults import FaultError
+from mjx_standup.sim.scripted import SCRIPTED
 
 CFG = MonitorConfig(iterations=2, episodes=4, max_steps=6, early_stop=False)
 SCENARIOS = [Scenario("none"), Scenario("action:top1", episodes=3)]
@@ -241,10 +242,93 @@ def test_figures_and_summary_from_the_files(monitored):
                 assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     text = open(os.path.join(out, "summary.md")).read()
     lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
-    assert len(lines) == 1 + len(SCENARIOS)  # header + one per case
+    # Two tables, each a header and one line per case.
+    assert len(lines) == 2 * (1 + len(SCENARIOS))
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert [s["fault"] for s in summary] == ["none", "action:top1"]
     assert all(s["verdict"] in catalogue.VERDICTS for s in summary)
+    meta = json.load(open(os.path.join(out, "config.json")))
+    for s, sc in zip(summary, SCENARIOS, strict=True):
+        # The physical reference: the scripted stand-up reaches the goal unless
+        # a faulty action is scripted, where it collides at its first use.
+        faulty = (
+            {int(a) for a in s["spec"].split(":")[1].split(",")}
+            if (s["spec"].startswith("action:"))
+            else set()
+        )
+        first = next((k for k, a in enumerate(SCRIPTED, 1) if a in faulty), None)
+        want = (
+            dict(outcome="collided", step=first)
+            if first
+            else dict(outcome="goal", step=len(SCRIPTED))
+        )
+        assert s["scripted"] == want == meta["scripted"][s["spec"]]
+        # The ends of the last iteration account for its episodes, most common
+        # first, each a real end of that row.
+        row = result_rows(out, sc)[-1]
+        ends = s["ends_last"]
+        assert sum(e["episodes"] for e in ends) <= (sc.episodes or CFG.episodes)
+        assert all(row[e["end"]] >= e["episodes"] > 0 for e in ends)
+        assert [e["episodes"] for e in ends] == sorted(
+            (e["episodes"] for e in ends), reverse=True
+        )
+        assert f"| {s['fault']} | total | {s['scripted']['outcome']} at step" in text
+
+
+def result_rows(out, sc):
+    with open(os.path.join(out, sc.slug, "iterations.jsonl")) as f:
+        return [json.loads(x) for x in f if x.strip()]
+
+
+def test_episode_ends_equal_a_loop_over_the_episodes():
+    from mjx_standup.learn import loop as L
+
+    rng = np.random.default_rng(3)
+    T, B = 7, 40
+    code = rng.choice([L.CAP, L.GOAL, L.FALLEN, L.FAR, L.RESET], (T, B), p=[
+        0.7, 0.1, 0.1, 0.05, 0.05])  # fmt: skip
+    done = code != L.CAP
+    first = np.where(done.any(0), np.argmax(done, 0), T - 1)
+    valid = np.arange(T)[:, None] <= first[None, :]
+    valid[:, :3] = np.arange(T)[:, None] < 4  # three capped after 4 steps
+    done[:, :3] = False
+    code[:, :3] = L.CAP
+    s = rng.integers(0, 3, (T, B))
+    a = rng.integers(0, 2, (T, B))
+    z = np.zeros((T, B))
+    rec = L.Episodes(s, a, z, s, done, valid, code, z.astype(bool))
+    want = {}
+    for b in range(B):
+        t = max(k for k in range(T) if valid[k, b])
+        for k in range(T):
+            if valid[k, b] and done[k, b]:
+                t = k
+                break
+        key = (L.END_NAMES[code[t, b]], t + 1, int(s[t, b]), int(a[t, b]))
+        want[key] = want.get(key, 0) + 1
+    got = L.episode_ends(rec, top=len(want))
+    assert {(e["end"], e["step"], e["state"], e["action"]): e["episodes"]
+            for e in got} == want  # fmt: skip
+    counts = [e["episodes"] for e in got]
+    assert counts == sorted(counts, reverse=True)
+    assert L.episode_ends(rec, top=2) == got[:2]
+
+
+def test_scripted_outcomes_are_the_single_robot_physics():
+    from mjx_standup.sim.playback import play_mujoco
+
+    names = ["none", "action:360", "encoder:both_elbows", "actuator:left_elbow"]
+    faults = dict(catalogue.resolve(n) for n in names)
+    got = catalogue.scripted_outcomes(faults)
+    assert got["none"] == dict(outcome="goal", step=len(SCRIPTED))
+    # 360 is the 7th scripted action; a stuck encoder changes readings only.
+    assert got["action:360"] == dict(outcome="collided", step=7)
+    assert got["encoder:both_elbows"] == got["none"]
+    # The batch equals the one-robot twin, fault by fault.
+    ends = catalogue._SCRIPTED_ENDS
+    for spec, fault in faults.items():
+        steps, _, _ = play_mujoco(list(SCRIPTED), fault, 0.0, 1.0, 0)
+        assert got[spec] == dict(outcome=ends[steps[-1]["outcome"]], step=len(steps))
 
 
 def cli(*argv):

@@ -607,6 +607,35 @@ def episode_summary(rec: Episodes) -> dict:
     return dict(outcomes=counts, mean_return=float(ret.mean()))
 
 
+def episode_ends(rec: Episodes, top: int = 3) -> list[dict]:
+    """Where the B episodes ended, the `top` most common first: each entry the
+    end (END_NAMES), the step (1-based; for reset, the step at which σ chose
+    it, no action played), the state the step started in, the action it took,
+    and how many episodes ended so. An episode that hit the step cap ends at its
+    last step. Ties in frequency go to the earlier step, then the lower state."""
+    done, valid, code, s, a = (
+        np.asarray(x) for x in (rec.done, rec.valid, rec.code, rec.s, rec.a)
+    )
+    b = np.arange(code.shape[1])
+    ended = (done & valid).any(0)
+    last_valid = np.maximum(valid.sum(0) - 1, 0)
+    t = np.where(ended, np.argmax(done & valid, axis=0), last_valid)
+    end = np.where(ended, code[t, b], CAP)
+    keys = np.stack([end, t, s[t, b], a[t, b]], axis=1).astype(np.int64)
+    uniq, n = np.unique(keys, axis=0, return_counts=True)
+    order = np.lexsort((uniq[:, 2], uniq[:, 1], -n))[:top]
+    return [
+        dict(
+            end=END_NAMES[int(uniq[i, 0])],
+            step=int(uniq[i, 1]) + 1,
+            state=int(uniq[i, 2]),
+            action=int(uniq[i, 3]),
+            episodes=int(n[i]),
+        )
+        for i in order
+    ]
+
+
 @functools.partial(jax.jit, static_argnames=("record_prefix",))
 def _apply(q, rec: Episodes, alpha, gamma, record_prefix: bool = False):
     """Q after the batch: every learned step with its episode's α (alpha [B])."""

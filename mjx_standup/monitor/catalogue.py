@@ -160,3 +160,48 @@ def verdict(first_goal: float, last_goal: float, good: float = 0.75) -> str:
     if last_goal >= good:
         return "unaffected" if first_goal >= good else "recovered"
     return "partly"
+
+
+# What `scripted_outcomes` reports per fault: the task's end codes by name.
+_SCRIPTED_ENDS = ("running", "goal", "fallen", "collided", "unstable")
+
+
+def scripted_outcomes(
+    faults: dict[str, FaultParams], model_path=None, motion_cfg=None
+) -> dict[str, dict]:
+    """What the robot does under each fault when it just plays the scripted
+    stand-up: one robot per fault, no initial noise, nominal friction, on MuJoCo C
+    (`CpuBatch`, all faults in one batch). The physical reference of a monitoring
+    summary: a case whose robot stands up here but not under the learned policy
+    failed for want of knowledge (states the model lacks), not of physics.
+
+    Returns {spec: {"outcome": name, "step": k}}: the end at the k-th scripted
+    action (goal, fallen, collided, unstable), or "running" with k = 13 when the
+    sequence ended without any of them (the robot did not stand)."""
+    from mjx_standup.sim import task
+    from mjx_standup.sim.cpu_batch import CpuBatch
+    from mjx_standup.sim.scripted import SCRIPTED
+
+    specs = list(faults)
+    if not specs:
+        return {}
+    stacked = FaultParams(
+        *(
+            np.stack([np.asarray(getattr(faults[s], f.name)) for s in specs])
+            for f in dataclasses.fields(FaultParams)
+        )
+    )
+    batch = CpuBatch(
+        len(specs), model_path, fault=stacked, motion_cfg=motion_cfg, threads=1
+    )
+    batch.reset()
+    end = np.full(len(specs), task.RUNNING)
+    step = np.full(len(specs), len(SCRIPTED))
+    for k, a in enumerate(SCRIPTED, start=1):
+        out = batch.step(np.full(len(specs), a))
+        new = (end == task.RUNNING) & (out != task.RUNNING)
+        end[new], step[new] = out[new], k
+    return {
+        s: dict(outcome=_SCRIPTED_ENDS[int(end[i])], step=int(step[i]))
+        for i, s in enumerate(specs)
+    }

@@ -174,6 +174,7 @@ class _Monitor:
         self.run, self.out, self.cfg = run, out, cfg
         self.scenarios = scenarios
         self.specs = [r[0] for r in resolved]
+        self.faults = [r[1] for r in resolved]
         self.episodes = [s.episodes or cfg.episodes for s in scenarios]
         self.iterations = [s.iterations or cfg.iterations for s in scenarios]
         if env is None:
@@ -224,6 +225,13 @@ class _Monitor:
             device=self.env_device(),
             backend=self.env.backend,
             motion=self.env.motion.to_dict(),
+            # The physical reference of the summary: the scripted stand-up
+            # under each fault (catalogue.scripted_outcomes).
+            scripted=catalogue.scripted_outcomes(
+                dict(zip(self.specs, self.faults)),
+                getattr(self.env, "model_path", None),
+                self.env.motion,
+            ),
         )
         files.write_json(self.cfg_path, meta)
         for f in self.files:
@@ -406,7 +414,8 @@ class _Monitor:
         seconds = time.perf_counter() - t0
         for g, c in checked.items():
             cols = self.group == g
-            summary = L.episode_summary(rec_np.map(lambda x, c=cols: x[:, c]))
+            mine = rec_np.map(lambda x, c=cols: x[:, c])
+            summary = L.episode_summary(mine)
             weight = jnp.asarray(observed & cols[None, :], jnp.float32)
             st.counts[g] = M.add(st.counts[g], rec.s, rec.a, rec.s_next, weight)
             if self.cfgs[g].rescale == "iteration":
@@ -430,6 +439,7 @@ class _Monitor:
                 counts_overflow=float(st.counts[g].overflow),
                 check_seconds=check_seconds,
                 checked=len(checked),
+                ends=L.episode_ends(mine),
             )
             self.files[g].append(row, c.extra)
             st.reasons[g] = int(reason)

@@ -62,8 +62,63 @@ def _scenarios(out: str) -> list[dict]:
             raise MonitorError(f"{d} is a symbolic link; not writing through it")
         csv_path = os.path.join(d, "iterations.csv")
         rows = read_rows(csv_path) if os.path.exists(csv_path) else []
-        result.append(dict(sc, rows=rows, dir=d))
+        ends = _last_ends(os.path.join(d, "iterations.jsonl"), len(rows))
+        scripted = (meta.get("scripted") or {}).get(sc["spec"])
+        result.append(dict(sc, rows=rows, dir=d, ends=ends, scripted=scripted))
     return result
+
+
+_END_KEYS = ("end", "step", "state", "action", "episodes")
+
+
+def _last_ends(path: str, rows: int) -> list[dict]:
+    """Where the episodes of a scenario's last iteration ended (the `ends` of
+    its last iterations.jsonl line, `learn.loop.episode_ends`); [] for a run
+    written before they were recorded, or a line that is not such a list."""
+    if rows == 0 or not os.path.exists(path):
+        return []
+    with open(path) as f:
+        lines = [ln for ln in f if ln.strip()]
+    if len(lines) < rows:
+        return []
+    try:
+        ends = json.loads(lines[rows - 1]).get("ends", [])
+    except (ValueError, AttributeError):
+        return []
+    ok = isinstance(ends, list) and all(
+        isinstance(e, dict) and all(k in e for k in _END_KEYS) for e in ends
+    )
+    return ends if ok else []
+
+
+def _pooled_ends(scs: list[dict], top: int = 2) -> list[dict]:
+    """The last iteration's ends pooled over seeds, most common first."""
+    pooled: dict[tuple, int] = {}
+    for sc in scs:
+        for e in sc.get("ends", []):
+            key = (e["end"], int(e["step"]), int(e["state"]), int(e["action"]))
+            pooled[key] = pooled.get(key, 0) + int(e["episodes"])
+    order = sorted(pooled.items(), key=lambda kv: (-kv[1], kv[0][1], kv[0][2]))
+    return [dict(zip(_END_KEYS, (*key, n), strict=True)) for key, n in order[:top]]
+
+
+def _describe_end(e: dict) -> str:
+    """One end in words, e.g. `30 far at step 12 (action 260 in state 4455)`."""
+    n, end, step = e["episodes"], e["end"], e["step"]
+    where = f"action {e['action']} in state {e['state']}"
+    if end == "reset":
+        return f"{n} reset at step {step} (state {e['state']}: no action tried there)"
+    if end == "cap":
+        return f"{n} at the step cap (last: {where})"
+    return f"{n} {end} at step {step} ({where})"
+
+
+def _describe_scripted(ref: dict | None) -> str:
+    if not ref:
+        return "(not recorded)"
+    if ref["outcome"] == "running":
+        return f"does not stand ({ref['step']} actions played)"
+    return f"{ref['outcome']} at step {ref['step']}"
 
 
 def plot_scenario(rows: list[dict], title: str, directory: str) -> list[str]:
@@ -196,6 +251,8 @@ def summarize(out: str) -> list[dict]:
                 paper_first=case.paper_first if case else "",
                 paper_after=case.paper_after if case else "",
                 paper_verdict=case.paper_verdict if case else "",
+                scripted=scs[0].get("scripted"),
+                ends_last=_pooled_ends(scs),
             )
         )
     return lines
@@ -231,6 +288,27 @@ def write_summary(out: str) -> str:
         "iteration; total-af: after repair in the last (means over seeds). "
         "Verdicts: unaffected (goal rate ≥ 0.75 from the first iteration), "
         "recovered (reaches ≥ 0.75), partly (some goal), catastrophic (none)."
+    )
+    md += [
+        "",
+        "| case | repair | the scripted stand-up under the fault "
+        "| where the last iteration's episodes ended |",
+        "|---|---|---|---|",
+    ]
+    for ln in lines:
+        ends = "; ".join(_describe_end(e) for e in ln["ends_last"]) or "(not recorded)"
+        md.append(
+            f"| {ln['fault']} | {ln['schedule']} | "
+            f"{_describe_scripted(ln['scripted'])} | {ends} |"
+        )
+    md.append("")
+    md.append(
+        "The scripted stand-up under the fault: one robot, no initial noise, "
+        "MuJoCo C, the physical reference. Where it stands up but the monitored "
+        "episodes end far or reset, the case failed for want of knowledge, not "
+        "of physics: the faulty robot's states lie beyond 0.2 of every learned "
+        "state (far), or learning tried no action in them (reset, σ's rule for "
+        "such states), and repair only moves σ among actions already tried."
     )
     text = "\n".join(md) + "\n"
     for name, data in (

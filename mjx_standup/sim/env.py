@@ -97,6 +97,7 @@ class StandupEnv:
 
     def __init__(self, model_path=None, motion_cfg: motion.MotionConfig | None = None):
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
+        self.model_path = model_path
         self.mj_model = load_model(model_path)
         self.spec = robot_spec(self.mj_model)
         # Under jax.distributed the default device may be another host's: the
