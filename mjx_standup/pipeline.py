@@ -91,6 +91,7 @@ def statespace(
         pipe=dataclasses.asdict(cfg),
         backend=env.backend,
         motion=env.motion.to_dict(),
+        timestep=getattr(env, "timestep", None),
         versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
         device=_device(env),
         date=time.strftime("%Y-%m-%d %H:%M:%S"),

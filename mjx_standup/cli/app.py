@@ -12,7 +12,7 @@ import os
 import sys
 
 from mjx_standup.cli import learn, monitor, sim, verify
-from mjx_standup.cli.args import Parser, UserError
+from mjx_standup.cli.args import Parser, UserError, timestep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,6 +32,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("MJX_STANDUP_BACKEND", "auto"),
         help="simulator of every command: MJX, MuJoCo C, or auto (MuJoCo C when "
         "JAX runs on a CPU, MJX on an accelerator; default, or $MJX_STANDUP_BACKEND)",
+    )
+    p.add_argument(
+        "--timestep",
+        type=timestep,
+        metavar="SECONDS",
+        default=os.environ.get("MJX_STANDUP_TIMESTEP") or None,
+        help="physics step of every simulation (default: the model's 0.002, or "
+        "$MJX_STANDUP_TIMESTEP; a learned run's own for commands on it); it must "
+        "divide the 50 ms control period; 0.005 simulates about 2x faster "
+        "(docs/PROTOCOL.md)",
     )
     p.add_argument(
         "--devices",
@@ -135,6 +145,8 @@ def main(argv=None) -> int:
             _devices(args)
         # Read by mjx_standup.sim.cpu_batch.make_env (no import needed here).
         os.environ["MJX_STANDUP_BACKEND"] = args.backend
+        if args.timestep is not None:
+            os.environ["MJX_STANDUP_TIMESTEP"] = repr(float(args.timestep))
     except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2

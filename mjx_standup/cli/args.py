@@ -63,6 +63,20 @@ def positive(text: str) -> float:
     return value
 
 
+def timestep(text: str) -> float:
+    """A physics step in seconds that divides the 50 ms control period."""
+    from mjx_standup.sim.constants import CONTROL_PERIOD_S
+
+    value = positive(text)
+    n = CONTROL_PERIOD_S / value
+    if n < 1 or abs(n - round(n)) > 1e-6:
+        raise argparse.ArgumentTypeError(
+            f"must divide the {CONTROL_PERIOD_S * 1e3:g} ms control period into "
+            f"whole substeps (e.g. 0.002, 0.0025, 0.005), got {text}"
+        )
+    return value
+
+
 def probability(text: str) -> float:
     """A number in the open interval (0, 1)."""
     value = _float(text)

@@ -163,6 +163,7 @@ def open_parts(cfg: PipeConfig, env, path, resume: bool) -> Parts:
         pipe=dataclasses.asdict(cfg),
         backend=getattr(env, "backend", "mjx"),
         motion=env.motion.to_dict(),
+        timestep=getattr(env, "timestep", None),
         x64=bool(jax.config.jax_enable_x64),
         devices=shard.count(),
     )

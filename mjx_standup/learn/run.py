@@ -150,6 +150,43 @@ def _trim_metrics(path, batches):
     files.write_text(path, "".join(lines))
 
 
+def run_timestep(run: str) -> float:
+    """The physics step a run's states were made with (its config.json; a run
+    written before the step was recorded: the model's own)."""
+    path = os.path.join(run, "config.json")
+    saved = None
+    if os.path.exists(path):
+        try:
+            saved = files.load_json(path).get("timestep")
+        except (files.RunFileError, AttributeError):
+            saved = None
+    if isinstance(saved, (int, float)) and saved > 0:
+        return float(saved)
+    from mjx_standup.sim.base import load_model
+
+    return float(load_model().opt.timestep)
+
+
+def env_for_run(run: str, env=None):
+    """The simulator for a command on `run`: `env`, or a new one (`make_env`)
+    with the physics step asked for (--timestep) or else the run's own. A
+    simulator whose step differs from the one the run's states were made with
+    is a RunError: its transitions would not be the pipe's."""
+    from mjx_standup.sim.cpu_batch import make_env, timestep_setting
+
+    want = run_timestep(run)
+    if env is None:
+        asked = timestep_setting()
+        env = make_env(timestep=want if asked is None else asked)
+    got = getattr(env, "timestep", None)
+    if got is not None and abs(got - want) > 1e-12:
+        raise RunError(
+            f"{run} was made with a {want:g} s physics step, this simulator "
+            f"steps {got:g} s (pass --timestep {want:g}, or use a new run)"
+        )
+    return env
+
+
 def learn(
     run: str,
     cfg: loop.LearnConfig,
@@ -210,10 +247,7 @@ def learn(
                 "use --force to replace them, or a new --out"
             )
     table, grid, init = pipe.load(states)
-    if env is None:
-        from mjx_standup.sim.cpu_batch import make_env
-
-        env = make_env()
+    env = env_for_run(run, env)
     if resume:
         done, q, counts, actions = _load_checkpoint(run, cfg, int(table.n))
         _trim_metrics(metrics, done)
@@ -225,6 +259,7 @@ def learn(
             learn_device=str(jax.devices()[0]),
             learn_backend=env.backend,
             learn_motion=env.motion.to_dict(),
+            learn_timestep=getattr(env, "timestep", None),
         )
         files.write_text(cfg_path, json.dumps(meta, indent=1))
         q = qlearn.init(int(table.n))

@@ -167,7 +167,7 @@ _SCRIPTED_ENDS = ("running", "goal", "fallen", "collided", "unstable")
 
 
 def scripted_outcomes(
-    faults: dict[str, FaultParams], model_path=None, motion_cfg=None
+    faults: dict[str, FaultParams], model_path=None, motion_cfg=None, timestep=None
 ) -> dict[str, dict]:
     """What the robot does under each fault when it just plays the scripted
     stand-up: one robot per fault, no initial noise, nominal friction, on MuJoCo C
@@ -192,7 +192,12 @@ def scripted_outcomes(
         )
     )
     batch = CpuBatch(
-        len(specs), model_path, fault=stacked, motion_cfg=motion_cfg, threads=1
+        len(specs),
+        model_path,
+        fault=stacked,
+        motion_cfg=motion_cfg,
+        threads=1,
+        timestep=timestep,
     )
     batch.reset()
     end = np.full(len(specs), task.RUNNING)

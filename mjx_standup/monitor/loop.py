@@ -46,7 +46,13 @@ import numpy as np
 from mjx_standup import files
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop as L
-from mjx_standup.learn.run import ACTIONS, LearnedRun, RunError, load_learned
+from mjx_standup.learn.run import (
+    ACTIONS,
+    LearnedRun,
+    RunError,
+    env_for_run,
+    load_learned,
+)
 from mjx_standup.monitor import catalogue, store
 from mjx_standup.monitor.config import (
     MonitorConfig,
@@ -177,11 +183,10 @@ class _Monitor:
         self.faults = [r[1] for r in resolved]
         self.episodes = [s.episodes or cfg.episodes for s in scenarios]
         self.iterations = [s.iterations or cfg.iterations for s in scenarios]
-        if env is None:
-            from mjx_standup.sim.cpu_batch import make_env
-
-            env = make_env()
-        self.env = env
+        try:
+            self.env = env_for_run(run, env)
+        except RunError as e:
+            raise MonitorError(str(e)) from None
         self.group = np.repeat(np.arange(len(scenarios)), self.episodes)
         faults = jax.tree_util.tree_map(
             lambda *x: jnp.stack(x), *[r[1] for r in resolved]
@@ -225,12 +230,14 @@ class _Monitor:
             device=self.env_device(),
             backend=self.env.backend,
             motion=self.env.motion.to_dict(),
+            timestep=getattr(self.env, "timestep", None),
             # The physical reference of the summary: the scripted stand-up
             # under each fault (catalogue.scripted_outcomes).
             scripted=catalogue.scripted_outcomes(
                 dict(zip(self.specs, self.faults)),
                 getattr(self.env, "model_path", None),
                 self.env.motion,
+                getattr(self.env, "timestep", None),
             ),
         )
         files.write_json(self.cfg_path, meta)

@@ -41,15 +41,40 @@ class RobotSpec:
     standing_height: float  # torso-origin height with soles on the floor
 
 
-def load_model(path: str | os.PathLike | None = None) -> mujoco.MjModel:
+def load_model(
+    path: str | os.PathLike | None = None, timestep: float | None = None
+) -> mujoco.MjModel:
+    """The robot's MjModel (ours by default), with its physics step replaced by
+    `timestep` seconds when given. The step must divide the 50 ms control
+    period (an action's settle loop counts whole periods of substeps): a model
+    or a `timestep` that does not is a ModelError naming both."""
     path = C.MODEL_XML if path is None else path
     if not os.path.exists(path):
         raise ModelError(f"{path}: no such model file")
     try:
-        return mujoco.MjModel.from_xml_path(str(path))
+        model = mujoco.MjModel.from_xml_path(str(path))
     except ValueError as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else "cannot load"
         raise ModelError(f"{path}: {first}") from None
+    if timestep is not None:
+        model.opt.timestep = check_timestep(timestep)
+    else:
+        try:
+            check_timestep(float(model.opt.timestep))
+        except ValueError as e:
+            raise ModelError(f"{path}: {e}") from None
+    return model
+
+
+def check_timestep(timestep: float) -> float:
+    """`timestep` if it is a positive step dividing the control period."""
+    n = C.CONTROL_PERIOD_S / timestep if timestep > 0 else 0.0
+    if not (timestep > 0 and n >= 1 and abs(n - round(n)) < 1e-6):
+        raise ValueError(
+            f"the physics timestep must divide the {C.CONTROL_PERIOD_S * 1e3:g} ms "
+            f"control period into whole substeps, got {timestep:g} s"
+        )
+    return float(timestep)
 
 
 def _id(model, kind, name):

@@ -66,11 +66,12 @@ class CpuStandup:
         friction=1.0,
         seed=0,
         motion_cfg: motion.MotionConfig | None = None,
+        timestep: float | None = None,
     ):
         from mjx_standup.sim.faults import FaultParams
 
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
-        self.model = load_model(model_path)
+        self.model = load_model(model_path, timestep)
         if friction != 1.0:
             self.model.geom_friction[:, 0] *= friction
         self.spec = robot_spec(self.model)

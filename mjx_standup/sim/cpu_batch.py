@@ -22,7 +22,7 @@ import numpy as np
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
-from mjx_standup.sim.base import load_model, robot_spec
+from mjx_standup.sim.base import check_timestep, load_model, robot_spec
 from mjx_standup.sim.cpu import data_flags
 
 
@@ -49,6 +49,7 @@ class CpuBatch:
         seeds=None,
         motion_cfg: motion.MotionConfig | None = None,
         threads: int | None = None,
+        timestep: float | None = None,
     ):
         from mjx_standup.sim.faults import FaultParams
 
@@ -56,7 +57,7 @@ class CpuBatch:
             raise ValueError(f"a batch needs at least one robot, got {n}")
         self.n = n
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
-        self.model = load_model(model_path)
+        self.model = load_model(model_path, timestep)
         self.spec = robot_spec(self.model)
         threads = os.cpu_count() if threads is None else threads
         self.sim = mujoco.batch.Batch(
@@ -217,10 +218,11 @@ class CpuEnv:
 
     backend = "mujoco"
 
-    def __init__(self, model_path=None, motion_cfg=None, threads=None):
+    def __init__(self, model_path=None, motion_cfg=None, threads=None, timestep=None):
         self.model_path = model_path
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
-        self.mj_model = load_model(model_path)
+        self.mj_model = load_model(model_path, timestep)
+        self.timestep = float(self.mj_model.opt.timestep)
         self.spec = robot_spec(self.mj_model)
         self.threads = threads
 
@@ -233,6 +235,7 @@ class CpuEnv:
             seeds=seeds,
             motion_cfg=self.motion,
             threads=self.threads,
+            timestep=self.timestep,
         )
 
     def initial_qpos(self, noise) -> np.ndarray:
@@ -262,10 +265,28 @@ def resolve(backend: str | None = None) -> str:
     return backend
 
 
-def make_env(backend: str | None = None, model_path=None, motion_cfg=None):
-    """`StandupEnv` (MJX) or `CpuEnv` (MuJoCo C) for a backend name (`resolve`)."""
+def timestep_setting(timestep: float | None = None) -> float | None:
+    """The physics step asked for: `timestep`, else $MJX_STANDUP_TIMESTEP (the
+    command line's --timestep sets it), else None (the model's own)."""
+    if timestep is None and os.environ.get("MJX_STANDUP_TIMESTEP"):
+        try:
+            timestep = float(os.environ["MJX_STANDUP_TIMESTEP"])
+        except ValueError:
+            raise ValueError(
+                "MJX_STANDUP_TIMESTEP must be a number of seconds, got "
+                f"{os.environ['MJX_STANDUP_TIMESTEP']!r}"
+            ) from None
+    return None if timestep is None else check_timestep(timestep)
+
+
+def make_env(
+    backend: str | None = None, model_path=None, motion_cfg=None, timestep=None
+):
+    """`StandupEnv` (MJX) or `CpuEnv` (MuJoCo C) for a backend name (`resolve`),
+    with the physics step `timestep_setting(timestep)`."""
+    timestep = timestep_setting(timestep)
     if resolve(backend) == "mujoco":
-        return CpuEnv(model_path, motion_cfg)
+        return CpuEnv(model_path, motion_cfg, timestep=timestep)
     from mjx_standup.sim.env import StandupEnv
 
-    return StandupEnv(model_path, motion_cfg)
+    return StandupEnv(model_path, motion_cfg, timestep=timestep)

@@ -95,10 +95,16 @@ class StandupEnv:
 
     backend = "mjx"
 
-    def __init__(self, model_path=None, motion_cfg: motion.MotionConfig | None = None):
+    def __init__(
+        self,
+        model_path=None,
+        motion_cfg: motion.MotionConfig | None = None,
+        timestep: float | None = None,
+    ):
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
         self.model_path = model_path
-        self.mj_model = load_model(model_path)
+        self.mj_model = load_model(model_path, timestep)
+        self.timestep = float(self.mj_model.opt.timestep)
         self.spec = robot_spec(self.mj_model)
         # Under jax.distributed the default device may be another host's: the
         # model lives on this process's first device.

@@ -21,8 +21,15 @@ class RenderError(RuntimeError):
 
 def play_mujoco(actions, fault, noise, friction, seed):
     from mjx_standup.sim.cpu import CpuStandup
+    from mjx_standup.sim.cpu_batch import timestep_setting
 
-    env = CpuStandup(fault=fault, joint_noise=noise, friction=friction, seed=seed)
+    env = CpuStandup(
+        fault=fault,
+        joint_noise=noise,
+        friction=friction,
+        seed=seed,
+        timestep=timestep_setting(),
+    )
     steps, frames = [], [env.data.qpos.copy()]
     for a in actions:
         out = env.step(a)
@@ -46,9 +53,10 @@ def play_mjx(actions, fault, noise, friction, seed):
     import jax.numpy as jnp
     import numpy as np
 
+    from mjx_standup.sim.cpu_batch import timestep_setting
     from mjx_standup.sim.env import EnvParams, StandupEnv
 
-    env = StandupEnv()
+    env = StandupEnv(timestep=timestep_setting())
     params = EnvParams.default(fault, joint_noise=noise, friction=friction)
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(seed), params)
