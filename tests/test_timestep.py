@@ -92,3 +92,16 @@ def test_the_command_line_refuses_a_bad_step_in_one_line():
     assert r.returncode == 2 and "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "divide the 50 ms control period" in lines[0]
+
+
+def test_scripted_says_its_step_and_stands_up_at_5_ms():
+    r = subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", "--timestep", "0.005",
+         "scripted", "--backend", "mujoco"],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "scripted stand-up on mujoco (fault: none, physics step 5 ms)"
+    assert lines[-1].startswith("outcome: goal after 13 steps")

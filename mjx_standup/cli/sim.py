@@ -46,8 +46,11 @@ def scripted_steps(backend, actions, fault, noise_deg, friction, seed_):
 
 def print_steps(steps, backend, fault, seconds) -> None:
     from mjx_standup.sim.actions import describe
+    from mjx_standup.sim.cpu_batch import timestep_setting
 
-    print(f"scripted stand-up on {backend} (fault: {fault})")
+    step = timestep_setting()
+    physics = "" if step is None else f", physics step {step * 1e3:g} ms"
+    print(f"scripted stand-up on {backend} (fault: {fault}{physics})")
     for k, s in enumerate(steps):
         print(
             f"  {k + 1:2d}  action {s['action']:3d} {describe(s['action']):>20}  "
