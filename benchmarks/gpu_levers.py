@@ -42,6 +42,9 @@ class Variant:
     frictionloss: bool = True  # joint friction loss (one constraint row a joint)
     max_contact_points: int | None = None  # MJX: keep the deepest N contacts
     max_geom_pairs: int | None = None  # MJX: broad phase keeps the N nearest pairs
+    # Physics time step in seconds (model: 0.002); it must divide the 50 ms
+    # control period, whose substeps are round(0.05 / timestep).
+    timestep: float | None = None
 
 
 V = Variant
@@ -57,6 +60,10 @@ VARIANTS = {
     "f32-nopairs": V(pairs=False),
     "f32-both": V(iterations=1, ls_iterations=4, pairs=False),
     "f32-nofrictionloss": V(frictionloss=False),
+    "f32-dt1": V(timestep=0.001),
+    "f32-dt2.5": V(timestep=0.0025),
+    "f32-dt5": V(timestep=0.005),
+    "f32-dt10": V(timestep=0.01),
 }
 
 
@@ -71,6 +78,11 @@ def variant_xml(v: Variant) -> str:
         spec.option.iterations = v.iterations
     if v.ls_iterations is not None:
         spec.option.ls_iterations = v.ls_iterations
+    if v.timestep is not None:
+        substeps = C.CONTROL_PERIOD_S / v.timestep
+        if abs(substeps - round(substeps)) > 1e-9:
+            raise ValueError(f"timestep {v.timestep} does not divide the period")
+        spec.option.timestep = v.timestep
     if not v.pairs:
         for p in list(spec.pairs):
             spec.delete(p)

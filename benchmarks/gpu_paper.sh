@@ -21,6 +21,9 @@
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
+#   bash benchmarks/gpu_paper.sh timestep # the paper pipe and a learning batch
+#                                    # at 5 ms and 2 ms physics steps (MuJoCo C),
+#                                    # the stand-up on 1,024 robots at both
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -65,7 +68,10 @@ if ! err=$(python3 -c "import mujoco.mjx" 2>&1); then
   echo "gpu_paper.sh: cannot import mujoco.mjx: ${err##*$'\n'}" | tee -a "$OUT/log.txt"
   exit 2
 fi
-MJX="python3 -m mjx_standup.cli"
+# TIMESTEP=0.005 runs every mjx-standup command with that physics step (an
+# option, docs/PROTOCOL.md row 17: about 2x less physics, the stand-up as
+# reliable); a run keeps the step its pipe was made with.
+MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
 # stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).
@@ -141,6 +147,17 @@ bench)
   done
   stage scaling 150 python3 -m benchmarks.bench_scaling --devices 1,2,4,8 \
     --batch 4096 --out runs/gpu/scaling.json
+  ;;
+timestep)
+  # The physics step as a cost lever (benchmarks/bench_timestep.py), with the
+  # stand-up's reliability at both steps as its check.
+  for v in f32-dt5 ""; do
+    stage reliability${v:+_$v} 90 python3 -m benchmarks.standup_reliability \
+      --robots 1024 --backends mujoco --threads 16 ${v:+--variant $v} \
+      --out runs/gpu/reliability_c${v:+_$v}.json
+  done
+  stage timestep $((LIMIT - 150)) python3 -m benchmarks.bench_timestep --preset $P \
+    --timesteps 0.005,0.002 --batches 2 --out runs/gpu/timestep.json
   ;;
 standup)
   stage reliability64 240 python3 -m benchmarks.standup_reliability --robots 1024 \
@@ -251,7 +268,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1 or verify)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1, paper, timestep or verify)"
   exit 2
   ;;
 esac
