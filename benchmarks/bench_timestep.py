@@ -102,10 +102,9 @@ def main(argv=None) -> None:
             report["rows"].append(row)
             print(json.dumps(row), flush=True)
             if args.out:
-                tmp = f"{args.out}.tmp{os.getpid()}"
-                with open(tmp, "w") as f:
-                    json.dump(report, f, indent=1)
-                os.replace(tmp, args.out)
+                from mjx_standup.files import write_json
+
+                write_json(args.out, report)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

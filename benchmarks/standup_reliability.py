@@ -206,10 +206,9 @@ def main(argv=None):
                   f"{row['same_outcome']:.1%}", flush=True)  # fmt: skip
         report["levels"].append(row)
     if args.out:
-        tmp = f"{args.out}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(report, f, indent=1)
-        os.replace(tmp, args.out)
+        from mjx_standup.files import write_json
+
+        write_json(args.out, report)
 
 
 if __name__ == "__main__":

@@ -108,10 +108,9 @@ def main(argv=None) -> None:
             f"--timesteps {args.timesteps} --prefixes {args.prefixes}",
             rows=rows,
         )
-        tmp = f"{args.out}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(report, f, indent=1)
-        os.replace(tmp, args.out)
+        from mjx_standup.files import write_json
+
+        write_json(args.out, report)
 
 
 if __name__ == "__main__":

@@ -105,3 +105,43 @@ def test_scripted_says_its_step_and_stands_up_at_5_ms():
     lines = r.stdout.splitlines()
     assert lines[0] == "scripted stand-up on mujoco (fault: none, physics step 5 ms)"
     assert lines[-1].startswith("outcome: goal after 13 steps")
+
+
+def test_timestep_agreement_of_a_step_with_itself_is_total(tmp_path):
+    """The benchmark's comparison on one prefix (728 branches): the same step
+    twice agrees everywhere (MuJoCo C is deterministic); 5 ms ends the first
+    prefix's branches as 2 ms does."""
+    from benchmarks import timestep_agreement
+
+    out = tmp_path / "a.json"
+    timestep_agreement.main(
+        ["--timesteps", "0.002,0.002,0.005", "--prefixes", "1", "--out", str(out)]
+    )
+    rows = json.load(open(out))["rows"]
+    assert rows[0]["reference"] and rows[1]["branches"] == 728
+    assert rows[1]["same_end"] == rows[1]["same_cell"] == 1.0
+    assert rows[2]["timestep"] == 0.005 and rows[2]["same_end"] >= 0.99
+    assert 0.0 < rows[2]["same_cell"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--timesteps", "0.002"], ["--prefixes", "14"], ["--timesteps", "x,y"]],
+)
+def test_timestep_agreement_refuses_bad_options(argv):
+    from benchmarks import timestep_agreement
+
+    with pytest.raises(SystemExit, match="timestep_agreement:"):
+        timestep_agreement.main(argv)
+
+
+def test_bench_timestep_refuses_bad_options():
+    from benchmarks import bench_timestep
+
+    for argv, word in (
+        (["--preset", "huge"], "no preset"),
+        (["--timesteps", "0"], "positive"),
+        (["--batches", "0"], "≥ 1"),
+    ):
+        with pytest.raises(SystemExit, match=word):
+            bench_timestep.main(argv)
