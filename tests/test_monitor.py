@@ -273,6 +273,12 @@ def test_figures_and_summary_from_the_files(monitored):
             (e["episodes"] for e in ends), reverse=True
         )
         assert f"| {s['fault']} | total | {s['scripted']['outcome']} at step" in text
+    # One sentence compares the verdicts with the paper's (action:top1: partly).
+    top1 = summary[1]
+    agree = int(top1["verdict"] == "partly")
+    assert f"The paper's verdict holds here in {agree} of 1 cases" in text
+    if not agree:
+        assert f"action:top1 ({top1['verdict']} here, partly in the paper)" in text
 
 
 def result_rows(out, sc):

@@ -258,6 +258,29 @@ def summarize(out: str) -> list[dict]:
     return lines
 
 
+def _agreement(lines: list[dict]) -> str:
+    """One sentence: which of the paper's cases got the paper's verdict here."""
+    cases = [ln for ln in lines if ln["paper_verdict"]]
+    if not cases:
+        return "No case of the paper ran, so no verdict compares with the paper's."
+    several = len({ln["schedule"] for ln in cases}) > 1
+
+    def name(ln):
+        return f"{ln['fault']} [{ln['schedule']}]" if several else ln["fault"]
+
+    same = [ln for ln in cases if ln["verdict"] == ln["paper_verdict"]]
+    other = [ln for ln in cases if ln["verdict"] != ln["paper_verdict"]]
+    text = f"The paper's verdict holds here in {len(same)} of {len(cases)} cases"
+    if same:
+        text += " (" + ", ".join(name(ln) for ln in same) + ")"
+    if other:
+        text += "; it does not in " + ", ".join(
+            f"{name(ln)} ({ln['verdict']} here, {ln['paper_verdict']} in the paper)"
+            for ln in other
+        )
+    return text + "."
+
+
 def write_summary(out: str) -> str:
     lines = summarize(out)
     md = [
@@ -280,6 +303,8 @@ def write_summary(out: str) -> str:
             f"| **{ln['verdict']}** | {ln['paper_first']} | {ln['paper_after']} "
             f"| {ln['paper_verdict']} |"
         )
+    md.append("")
+    md.append(_agreement(lines))
     md.append("")
     md.append(
         "First iteration and after monitoring: episode outcomes pooled over the "
