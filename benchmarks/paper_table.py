@@ -109,6 +109,13 @@ def _runs(run: str) -> list[str]:
     return sorted(found)
 
 
+def _step(seconds) -> str:
+    """', 5 ms' for a run whose physics step is not the model's 2 ms."""
+    if isinstance(seconds, (int, float)) and abs(seconds - 0.002) > 1e-12:
+        return f", {seconds * 1e3:g} ms"
+    return ""
+
+
 def pipe_rows(run: str) -> list[dict]:
     out, seen = [], set()
     for d in _runs(run):
@@ -119,7 +126,8 @@ def pipe_rows(run: str) -> list[dict]:
             continue
         seen.add((cfg.get("date"), res.get("seconds")))
         out.append(_row(
-            f"statespace --preset {cfg.get('preset', '?')} ({cfg.get('backend', '?')})",
+            f"statespace --preset {cfg.get('preset', '?')} ({cfg.get('backend', '?')}"
+            f"{_step(cfg.get('timestep'))})",
             res.get("seconds"), "s", PIPE_TARGET_S, False,
             states=res.get("states"), rollouts=res.get("samples"),
             device=cfg.get("device"), source=os.path.relpath(d, run),
@@ -148,7 +156,7 @@ def learn_rows(run: str) -> list[dict]:
         lock = (cfg.get("learn") or {}).get("lockstep")
         out.append(_row(
             f"learn --preset {cfg.get('preset', '?')} ({backend}"
-            f"{', lockstep' if lock else ''})",
+            f"{', lockstep' if lock else ''}{_step(cfg.get('learn_timestep'))})",
             rate, "episodes/s", LEARN_TARGET, True, episodes=episodes,
             batches=len(lines),
             projected_100k_s=100_000 / rate if rate else None,
@@ -231,9 +239,35 @@ def verify_rows(run: str) -> list[dict]:
     return out
 
 
+def timestep_rows(run: str) -> list[dict]:
+    """The pipe and learning rows of `benchmarks.bench_timestep` runs, per step:
+    learning at the episodes over the sum of its batches' own seconds."""
+    out = []
+    for p in sorted(glob.glob(os.path.join(run, "timestep*.json"))):
+        d = _load(p) or {}
+        for r in d.get("rows") or []:
+            step = r.get("timestep")
+            name = f"--preset {d.get('preset', '?')} at {step * 1e3:g} ms" if (
+                isinstance(step, (int, float))) else "?"  # fmt: skip
+            pipe, learn = r.get("pipe") or {}, r.get("learn") or {}
+            out.append(_row(
+                f"statespace {name} (mujoco, bench_timestep)",
+                pipe.get("seconds"), "s", PIPE_TARGET_S, False,
+                states=pipe.get("states"), source=os.path.basename(p),
+            ))  # fmt: skip
+            rates = [x for x in learn.get("batch_episodes_per_s") or [] if x]
+            rate = len(rates) / sum(1 / x for x in rates) if rates else None
+            out.append(_row(
+                f"learn {name} (mujoco, bench_timestep, per batch)",
+                rate, "episodes/s", LEARN_TARGET, True,
+                episodes=learn.get("episodes"), source=os.path.basename(p),
+            ))  # fmt: skip
+    return out
+
+
 def table(run: str) -> list[dict]:
     return (physics_rows(run) + pipe_rows(run) + learn_rows(run) + sweep_rows(run)
-            + verify_rows(run))  # fmt: skip
+            + verify_rows(run) + timestep_rows(run))  # fmt: skip
 
 
 def markdown(rows: list[dict]) -> str:
@@ -249,7 +283,8 @@ def markdown(rows: list[dict]) -> str:
         sign = "≥" if r["unit"] in ("steps/s", "episodes/s") else "≤"
         met = "—" if r["met"] is None else ("yes" if r["met"] else "no")
         gap = "—" if r["gap"] is None else f"{r['gap']:.2f}×"
-        lines.append(f"| {r['row']} | {num(r['today'])} {r['unit']} | {sign} "
+        today = num(r["today"]) + ("" if r["today"] is None else f" {r['unit']}")
+        lines.append(f"| {r['row']} | {today} | {sign} "
                      f"{num(r['target'])} {r['unit']} | {met} | {gap} |")  # fmt: skip
     return "\n".join(lines)
 

@@ -55,6 +55,15 @@ def run(tmp_path):
         dict(iteration=0, seconds=31.0, check_seconds=6.0, checked=2),
         dict(iteration=1, seconds=21.0, check_seconds=3.0, checked=2),
     ], lines=True)  # fmt: skip
+    # a run at another physics step, and bench_timestep's JSON
+    _write(f"{r}/learn5/config.json", dict(
+        preset="paper", backend="mujoco", timestep=0.005, learn_backend="mujoco",
+        learn_timestep=0.005, result=dict(seconds=45.0, states=24249),
+    ))  # fmt: skip
+    _write(f"{r}/timestep.json", dict(preset="paper", rows=[
+        dict(timestep=0.005, pipe=dict(seconds=47.6, states=24249),
+             learn=dict(episodes=8192, batch_episodes_per_s=[100.0, 400.0])),
+    ]))  # fmt: skip
     _write(f"{r}/sweep_verify_9.json", dict(
         states=54268, scenarios=9, per_scenario_batched_first_s=4.0,
         per_scenario_batched_warm_s=None, same_results=None,
@@ -68,8 +77,17 @@ def test_each_row_against_its_target(run):
     # target max(3M, 10 × 600K) = 6M against 500K: 12× short
     assert phys["target"] == 6e6 and not phys["met"] and phys["gap"] == 12.0
     assert [k for k in rows if k.startswith("statespace")] == [
-        "statespace --preset paper (mujoco)"  # once, though two runs hold its config
+        "statespace --preset paper (mujoco)",  # once, though two runs hold it
+        "statespace --preset paper (mujoco, 5 ms)",
+        "statespace --preset paper at 5 ms (mujoco, bench_timestep)",
     ]
+    assert rows["statespace --preset paper (mujoco, 5 ms)"]["met"]
+    # two equal batches at 100 and 400 episodes/s: 2 / (1/100 + 1/400) = 160
+    bench = rows["learn --preset paper at 5 ms (mujoco, bench_timestep, per batch)"]
+    assert bench["today"] == pytest.approx(160.0) and bench["episodes"] == 8192
+    assert rows["statespace --preset paper at 5 ms (mujoco, bench_timestep)"][
+        "today"
+    ] == pytest.approx(47.6)
     assert rows["learn --preset paper (mujoco)"]["today"] == 160.0
     pipe = rows["statespace --preset paper (mujoco)"]
     assert pipe["today"] == 90.0 and pipe["gap"] == 1.5 and not pipe["met"]
