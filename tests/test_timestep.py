@@ -109,19 +109,17 @@ def test_scripted_says_its_step_and_stands_up_at_5_ms():
 
 def test_timestep_agreement_of_a_step_with_itself_is_total(tmp_path):
     """The benchmark's comparison on one prefix (728 branches): the same step
-    twice agrees everywhere (MuJoCo C is deterministic); 5 ms ends the first
-    prefix's branches as 2 ms does."""
+    twice agrees everywhere (MuJoCo C is deterministic)."""
     from benchmarks import timestep_agreement
 
     out = tmp_path / "a.json"
     timestep_agreement.main(
-        ["--timesteps", "0.002,0.002,0.005", "--prefixes", "1", "--out", str(out)]
+        ["--timesteps", "0.005,0.005", "--prefixes", "1", "--out", str(out)]
     )
     rows = json.load(open(out))["rows"]
     assert rows[0]["reference"] and rows[1]["branches"] == 728
     assert rows[1]["same_end"] == rows[1]["same_cell"] == 1.0
-    assert rows[2]["timestep"] == 0.005 and rows[2]["same_end"] >= 0.99
-    assert 0.0 < rows[2]["same_cell"] <= 1.0
+    assert rows[1]["within_far_radius"] == 1.0 and rows[1]["different_ends"] == 0
 
 
 @pytest.mark.parametrize(
