@@ -31,6 +31,7 @@ def measure(preset, timestep: float, episodes: int, work: str) -> dict:
     """Pipe + `episodes` learning episodes of `preset` at `timestep`."""
     from benchmarks.gpu_levers import Variant, variant_xml
     from mjx_standup import pipeline
+    from mjx_standup.sim.constants import CONTROL_PERIOD_S
     from mjx_standup.sim.cpu_batch import CpuEnv
 
     path = variant_xml(Variant(timestep=timestep))
@@ -48,7 +49,7 @@ def measure(preset, timestep: float, episodes: int, work: str) -> dict:
         batches = [json.loads(x)["episodes_per_s"] for x in f if x.strip()]
     return dict(
         timestep=timestep,
-        substeps=int(round(0.05 / timestep)),
+        substeps=round(CONTROL_PERIOD_S / timestep),
         pipe=dict(pipe, wall_seconds=pipe_wall),
         learn=dict(
             episodes=learned["episodes"],

@@ -79,10 +79,7 @@ def variant_xml(v: Variant) -> str:
     if v.ls_iterations is not None:
         spec.option.ls_iterations = v.ls_iterations
     if v.timestep is not None:
-        substeps = C.CONTROL_PERIOD_S / v.timestep
-        if abs(substeps - round(substeps)) > 1e-9:
-            raise ValueError(f"timestep {v.timestep} does not divide the period")
-        spec.option.timestep = v.timestep
+        spec.option.timestep = C.check_timestep(v.timestep)
     if not v.pairs:
         for p in list(spec.pairs):
             spec.delete(p)

@@ -90,7 +90,8 @@ def test_cli_knows_every_preset_and_imports_no_simulator():
 
     assert set(PRESET_NAMES) == set(presets.NAMES)
     code = (
-        "import sys; from mjx_standup.cli import build_parser; build_parser(); "
+        "import sys; from mjx_standup.cli import build_parser; "
+        "build_parser().parse_args(['--timestep', '0.005', 'scripted']); "
         "print('mujoco' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

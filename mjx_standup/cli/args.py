@@ -65,16 +65,12 @@ def positive(text: str) -> float:
 
 def timestep(text: str) -> float:
     """A physics step in seconds that divides the 50 ms control period."""
-    from mjx_standup.sim.constants import CONTROL_PERIOD_S
+    from mjx_standup.sim.constants import check_timestep
 
-    value = positive(text)
-    n = CONTROL_PERIOD_S / value
-    if n < 1 or abs(n - round(n)) > 1e-6:
-        raise argparse.ArgumentTypeError(
-            f"must divide the {CONTROL_PERIOD_S * 1e3:g} ms control period into "
-            f"whole substeps (e.g. 0.002, 0.0025, 0.005), got {text}"
-        )
-    return value
+    try:
+        return check_timestep(positive(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{e} (e.g. 0.002, 0.0025, 0.005)") from None
 
 
 def probability(text: str) -> float:

@@ -6,7 +6,20 @@ two backends: MJX (`env`: pure reset/step, vmapped) and MuJoCo C (`cpu`: one rob
 """
 
 from mjx_standup.sim.actions import decode, describe, encode
-from mjx_standup.sim.base import ModelError, RobotSpec, load_model, robot_spec
+
+# The MuJoCo-backed names load on first use: the command line reads
+# `sim.constants` while parsing (`--timestep`), before `scripted --render` has
+# chosen MuJoCo's GL platform, which MuJoCo fixes when first imported.
+_BASE = ("ModelError", "RobotSpec", "load_model", "robot_spec")
+
+
+def __getattr__(name: str):
+    if name in _BASE:
+        from mjx_standup.sim import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ModelError",

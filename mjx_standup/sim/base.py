@@ -57,24 +57,13 @@ def load_model(
         first = str(e).strip().splitlines()[0] if str(e).strip() else "cannot load"
         raise ModelError(f"{path}: {first}") from None
     if timestep is not None:
-        model.opt.timestep = check_timestep(timestep)
+        model.opt.timestep = C.check_timestep(timestep)
     else:
         try:
-            check_timestep(float(model.opt.timestep))
+            C.check_timestep(float(model.opt.timestep))
         except ValueError as e:
             raise ModelError(f"{path}: {e}") from None
     return model
-
-
-def check_timestep(timestep: float) -> float:
-    """`timestep` if it is a positive step dividing the control period."""
-    n = C.CONTROL_PERIOD_S / timestep if timestep > 0 else 0.0
-    if not (timestep > 0 and n >= 1 and abs(n - round(n)) < 1e-6):
-        raise ValueError(
-            f"the physics timestep must divide the {C.CONTROL_PERIOD_S * 1e3:g} ms "
-            f"control period into whole substeps, got {timestep:g} s"
-        )
-    return float(timestep)
 
 
 def _id(model, kind, name):

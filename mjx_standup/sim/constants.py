@@ -45,6 +45,19 @@ CONTROL_PERIOD_S = 0.05  # one control period; the reference allowed 20 per acti
 MAX_PERIODS = 20
 STATIONARY_TOL = 0.01  # max |Δ observation| between control periods
 
+
+def check_timestep(timestep: float) -> float:
+    """`timestep` if it is a positive physics step dividing the control period
+    into whole substeps (ValueError naming both otherwise)."""
+    n = CONTROL_PERIOD_S / timestep if timestep > 0 else 0.0
+    if not (timestep > 0 and n >= 1 and abs(n - round(n)) < 1e-6):
+        raise ValueError(
+            f"the physics timestep must divide the {CONTROL_PERIOD_S * 1e3:g} ms "
+            f"control period into whole substeps, got {timestep:g} s"
+        )
+    return float(timestep)
+
+
 # Servo sign of each joint relative to our mirrored convention, for a real robot's
 # raw units: raw = neutral + SERVO_SIGN * q / 0.005119 (docs/ROBOT.md).
 SERVO_SIGN = {

@@ -22,7 +22,7 @@ import numpy as np
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
-from mjx_standup.sim.base import check_timestep, load_model, robot_spec
+from mjx_standup.sim.base import load_model, robot_spec
 from mjx_standup.sim.cpu import data_flags
 
 
@@ -276,7 +276,7 @@ def timestep_setting(timestep: float | None = None) -> float | None:
                 "MJX_STANDUP_TIMESTEP must be a number of seconds, got "
                 f"{os.environ['MJX_STANDUP_TIMESTEP']!r}"
             ) from None
-    return None if timestep is None else check_timestep(timestep)
+    return None if timestep is None else C.check_timestep(timestep)
 
 
 def make_env(
