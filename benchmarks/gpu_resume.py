@@ -123,6 +123,8 @@ def _learning_files(run: str) -> bool:
 
 def unpack(tar_path: str, runs: str) -> tuple[list[str], list[str]]:
     """(names restored, run directories whose q.npy / counts.npz were rewritten)."""
+    from mjx_standup import files
+
     restored, rebuilt = [], []
     with tarfile.open(tar_path) as tar:
         for m in tar.getmembers():
@@ -133,9 +135,8 @@ def unpack(tar_path: str, runs: str) -> tuple[list[str], list[str]]:
             if os.path.exists(dst):
                 continue
             os.makedirs(os.path.dirname(dst), exist_ok=True)
-            with tar.extractfile(m) as src, open(dst + ".part", "wb") as f:
-                f.write(src.read())
-            os.replace(dst + ".part", dst)
+            with tar.extractfile(m) as src:
+                files.write_with(dst, lambda f, src=src: f.write(src.read()))
             restored.append(m.name)
     for run in sorted({os.path.join(runs, n.split("/")[0]) for n in restored}):
         if _learning_files(run):

@@ -595,16 +595,21 @@ def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=N
 
 def episode_summary(rec: Episodes) -> dict:
     """Per batch: outcome counts and mean return over the B episodes."""
-    r, done, valid, code = (
-        np.asarray(x) for x in (rec.r, rec.done, rec.valid, rec.code)
-    )
+    r, valid = np.asarray(rec.r), np.asarray(rec.valid)
     ret = (r * valid).sum(0)
-    ended = (done & valid).any(0)
-    last = np.where(
-        ended, code[np.argmax(done & valid, axis=0), np.arange(code.shape[1])], CAP
-    )
+    _, last = _episode_end(rec)
     counts = {name: int((last == k).sum()) for k, name in enumerate(END_NAMES)}
     return dict(outcomes=counts, mean_return=float(ret.mean()))
+
+
+def _episode_end(rec: Episodes) -> tuple[np.ndarray, np.ndarray]:
+    """([B] the step each episode ended at, [B] its end code): the first valid
+    step that ended it, or CAP at its last valid step."""
+    done, valid, code = (np.asarray(x) for x in (rec.done, rec.valid, rec.code))
+    ended = (done & valid).any(0)
+    last_valid = np.maximum(valid.sum(0) - 1, 0)
+    t = np.where(ended, np.argmax(done & valid, axis=0), last_valid)
+    return t, np.where(ended, code[t, np.arange(code.shape[1])], CAP)
 
 
 def episode_ends(rec: Episodes, top: int = 3) -> list[dict]:
@@ -613,14 +618,9 @@ def episode_ends(rec: Episodes, top: int = 3) -> list[dict]:
     it, no action played), the state the step started in, the action it took,
     and how many episodes ended so. An episode that hit the step cap ends at its
     last step. Ties in frequency go to the earlier step, then the lower state."""
-    done, valid, code, s, a = (
-        np.asarray(x) for x in (rec.done, rec.valid, rec.code, rec.s, rec.a)
-    )
-    b = np.arange(code.shape[1])
-    ended = (done & valid).any(0)
-    last_valid = np.maximum(valid.sum(0) - 1, 0)
-    t = np.where(ended, np.argmax(done & valid, axis=0), last_valid)
-    end = np.where(ended, code[t, b], CAP)
+    s, a = np.asarray(rec.s), np.asarray(rec.a)
+    t, end = _episode_end(rec)
+    b = np.arange(t.size)
     keys = np.stack([end, t, s[t, b], a[t, b]], axis=1).astype(np.int64)
     uniq, n = np.unique(keys, axis=0, return_counts=True)
     order = np.lexsort((uniq[:, 2], uniq[:, 1], -n))[:top]

@@ -178,6 +178,8 @@ def scripted_outcomes(
     Returns {spec: {"outcome": name, "step": k}}: the end at the k-th scripted
     action (goal, fallen, collided, unstable), or "running" with k = 13 when the
     sequence ended without any of them (the robot did not stand)."""
+    import jax
+
     from mjx_standup.sim import task
     from mjx_standup.sim.cpu_batch import CpuBatch
     from mjx_standup.sim.scripted import SCRIPTED
@@ -185,11 +187,8 @@ def scripted_outcomes(
     specs = list(faults)
     if not specs:
         return {}
-    stacked = FaultParams(
-        *(
-            np.stack([np.asarray(getattr(faults[s], f.name)) for s in specs])
-            for f in dataclasses.fields(FaultParams)
-        )
+    stacked = jax.tree_util.tree_map(
+        lambda *x: np.stack([np.asarray(v) for v in x]), *faults.values()
     )
     batch = CpuBatch(
         len(specs),

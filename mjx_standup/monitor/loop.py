@@ -188,9 +188,7 @@ class _Monitor:
         except RunError as e:
             raise MonitorError(str(e)) from None
         self.group = np.repeat(np.arange(len(scenarios)), self.episodes)
-        faults = jax.tree_util.tree_map(
-            lambda *x: jnp.stack(x), *[r[1] for r in resolved]
-        )
+        faults = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *self.faults)
         n = self.group.size
         self.params = EnvParams(
             fault=jax.tree_util.tree_map(lambda x: x[jnp.asarray(self.group)], faults),
@@ -224,20 +222,21 @@ class _Monitor:
                 f"{earlier[0]} exists (results of an earlier run); use --force to "
                 "replace them, or another --out"
             )
+        timestep = getattr(self.env, "timestep", None)
         meta = dict(
             self.meta,
             versions=store.versions(),
             device=self.env_device(),
             backend=self.env.backend,
             motion=self.env.motion.to_dict(),
-            timestep=getattr(self.env, "timestep", None),
+            timestep=timestep,
             # The physical reference of the summary: the scripted stand-up
             # under each fault (catalogue.scripted_outcomes).
             scripted=catalogue.scripted_outcomes(
                 dict(zip(self.specs, self.faults)),
                 getattr(self.env, "model_path", None),
                 self.env.motion,
-                getattr(self.env, "timestep", None),
+                timestep,
             ),
         )
         files.write_json(self.cfg_path, meta)
