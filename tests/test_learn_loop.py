@@ -255,6 +255,37 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
         )
 
 
+def test_every_episode_starts_in_the_initial_state(sim_env, tiny_states):
+    """Robots reset with ±5° joint noise on the noise-free pipe: mapped, many reset
+    poses are far from every stored state (checked), yet every episode's first
+    step is taken from the initial state, and its action is not the reset action."""
+    import math
+
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.learn import qlearn
+    from mjx_standup.learn.mapper import INIT_STATE, map_states
+    from mjx_standup.sim import constants as C
+    from mjx_standup.sim.env import EnvParams
+
+    table, grid, _ = pipe.load(tiny_states)
+    b = 8
+    keys = jax.random.split(jax.random.PRNGKey(3), b)
+    noise, _, _ = loop._c_start(keys, jnp.full(b, math.radians(5), jnp.float32), 0)
+    sim = sim_env.batch(b)
+    sim.reset(sim_env.initial_qpos(np.asarray(noise)))
+    mapped = np.asarray(map_states(table, grid, jnp.asarray(sim.obs())))
+    assert (mapped == int(table.far)).sum() >= 2  # the premise: far when mapped
+    params = loop.per_robot(EnvParams.default(joint_noise=math.radians(5)), b)
+    q = qlearn.init(int(table.n))[None]
+    group = jnp.zeros(b, jnp.int32)
+    rec = loop.play(sim_env, keys, q, group, params, table, grid, max_steps=2)
+    assert np.asarray(rec.valid)[0].all()
+    np.testing.assert_array_equal(np.asarray(rec.s)[0], INIT_STATE)
+    assert (np.asarray(rec.a)[0] != C.RESET_ACTION).all()
+
+
 @pytest.mark.parametrize("poison", ["tau", "nan", "inf", "neginf"])
 def test_repair_never_calls_a_non_finite_run_safe(learned_run, tmp_path, poison):
     """`repair RUN --tau nan`, or a q.npy with one NaN / +inf / all −inf: one line,

@@ -1,13 +1,14 @@
 """Batched ε-greedy Q-learning on the pipe: B episodes with one Q, one jitted batch.
 
-One *batch* = B episodes of at most `max_steps` actions, played with the same Q:
-each step maps a robot's observation to a state id (mapper.py), picks an ε-greedy
-action from Q (all 729 increment actions), steps the environment, maps the result,
-and records (s, a, r, s', done) in a [T, B] record. An episode ends at a terminal
-state (goal, fallen, collided, far) or at the step cap; later steps are padding. On
-MJX the episodes stream through a fixed set of simulated robots one control period
-at a time, so no robot waits for another (`_stream_fn`; `_episode_fn` is the
-lockstep program, kept as the reference). After the batch its transitions update Q
+One *batch* = B episodes of at most `max_steps` actions, played with the same Q.
+Every episode starts in the initial state (`start_states`); each step maps a
+robot's observation to a state id (mapper.py), picks an ε-greedy action from Q (all
+729 increment actions), steps the environment, maps the result, and records (s, a,
+r, s', done) in a [T, B] record. An episode ends at a terminal state (goal,
+fallen, collided, far) or at the step cap; later steps are padding. On MJX the
+episodes stream through a fixed set of simulated robots one control period at a
+time, so no robot waits for another (`_stream_fn`; `_episode_fn` is the lockstep
+program, kept as the reference). After the batch its transitions update Q
 once (qlearn.update: duplicates averaged) and are added to the observation counts.
 
 The schedule is a function of the episodes played, whatever the batch size (the
@@ -48,7 +49,7 @@ from jax.sharding import PartitionSpec as P
 from mjx_standup import shard
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import qlearn
-from mjx_standup.learn.mapper import StateTable, map_states
+from mjx_standup.learn.mapper import INIT_STATE, StateTable, map_states
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim.env import EnvParams, StandupEnv
@@ -223,6 +224,17 @@ def _terminal_code(sid, table: StateTable):
     )
 
 
+def start_states(k: int) -> jax.Array:
+    """The states [k] that k episodes start in: the initial state
+    (`mapper.INIT_STATE`), whatever the noise of the reset pose. The DTMC starts
+    there; mapped, a pose with the paper preset's ±2° initial joint noise lies
+    farther than FAR_DISTANCE from every stored state for about 46 % of robots in
+    the paper's pipe (the pipe stores the unperturbed reset pose only), so such an
+    episode would start in far and end before its first action (σ's reset action
+    in monitoring). After the first action the robots are on stored states again."""
+    return jnp.full(k, INIT_STATE, jnp.int32)
+
+
 def _reward(code, rw: Rewards):
     return jnp.select(
         [code == GOAL, code == FALLEN, code == COLLIDED, code == FAR],
@@ -295,7 +307,7 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
             table, grid, params):  # fmt: skip
         k_reset, k_act, start = _streams(keys, start_mode)
         state = reset(k_reset, params)
-        sid = map_states(table, grid, state.obs, state.outcome)
+        sid = start_states(keys.shape[0])
         local = keys.shape[0]  # this device's robots (all of them unsharded)
         alive = jnp.ones(local, bool)
 
@@ -366,7 +378,7 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
 
         ep = jnp.arange(k)
         state = reset(k_reset[:k], rb.take(params, ep))
-        sid = map_states(table, grid, state.obs, state.outcome)
+        sid = start_states(k)
         t = jnp.zeros(k, jnp.int32)
         busy = jnp.ones(k, bool)
         _, move = begin(state, jnp.zeros(k, jnp.int32), rb.take(params, ep))  # shape
@@ -411,8 +423,7 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
             def fresh(args):
                 state, sid = args
                 new = reset(k_reset[ep], rb.take(params, ep))
-                new_sid = map_states(table, grid, new.obs, new.outcome)
-                return rb.where(take, new, state), jnp.where(take, new_sid, sid)
+                return rb.where(take, new, state), jnp.where(take, INIT_STATE, sid)
 
             state, sid = jax.lax.cond(jnp.any(take), fresh, lambda x: x, (state, sid))
             t = jnp.where(take, 0, t)
@@ -542,7 +553,7 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     sim.reset(env.initial_qpos(np.asarray(noise)))
     values = jnp.asarray(values)
     group = jnp.asarray(group, jnp.int32)
-    sid = map_states(table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome))
+    sid = start_states(batch)
     alive = np.ones(batch, bool)
     rec = Episodes.empty(max_steps, batch, xp=np)
     eps, mode = jnp.asarray(epsilon, jnp.float32), jnp.int32(sample_mode)

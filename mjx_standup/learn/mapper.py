@@ -27,6 +27,9 @@ from mjx_standup.sim import task
 
 COM_CELLS, QUAT_CELLS, JOINT_CELLS = 50, 20, 12
 FAR_DISTANCE, GOAL_DISTANCE = 0.2, 0.5
+# The initial state's id: the first stored state (the pipe keeps first-seen order
+# and sees the unperturbed reset pose first). Every episode starts there.
+INIT_STATE = 0
 
 
 def default_cells(n_joints: int = 18) -> np.ndarray:

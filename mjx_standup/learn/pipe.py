@@ -36,7 +36,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from mjx_standup import files, shard
-from mjx_standup.learn.mapper import Grid, StateTable, default_cells
+from mjx_standup.learn.mapper import INIT_STATE, Grid, StateTable, default_cells
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim import task
@@ -394,7 +394,7 @@ def _build(cfg, env, init_obs, obs_out, keep_out, elapsed) -> Pipe:
     return Pipe(
         table=table,
         grid=grid,
-        init=0,
+        init=INIT_STATE,
         samples=sum(keep_out),
         kept=kept,
         seconds=elapsed(),  # this call and those it resumed
