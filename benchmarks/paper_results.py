@@ -46,12 +46,41 @@ def learning(learn: str) -> dict:
     rows = read_jsonl(os.path.join(learn, "metrics.jsonl"))
     last = rows[-1]["outcomes"] if rows else {}
     episodes, rate = learning_rate(rows)
+    try:
+        cfg = json.load(open(os.path.join(learn, "config.json")))
+    except (OSError, ValueError):
+        cfg = {}
     return dict(
         batches=len(rows),
         episodes=episodes,
         episodes_per_s=rate,
         last_batch_goal_rate=last.get("goal", 0) / max(sum(last.values()), 1),
+        pipe=cfg.get("result") or {},
+        pipe_device=cfg.get("device"),
+        pipe_date=cfg.get("date"),
+        device=cfg.get("learn_device"),
+        backend=cfg.get("learn_backend"),
+        timestep=cfg.get("learn_timestep") or cfg.get("timestep"),
     )
+
+
+def _where(lrn: dict) -> list[str]:
+    """Where the pipe and the learning ran, and the physics step when it is not the
+    model's 2 ms, from the learning run's config.json."""
+    out = []
+    pipe = lrn["pipe"]
+    if pipe.get("states"):
+        out.append(
+            f"Pipe: {pipe['states']:,} states from {pipe.get('samples', 0):,} "
+            f"rollouts in {pipe.get('seconds', 0):.1f} s on {lrn['pipe_device']} "
+            f"({lrn['pipe_date']})."
+        )
+    if lrn["timestep"] and abs(lrn["timestep"] - 0.002) > 1e-12:
+        out.append(
+            f"Physics step {lrn['timestep'] * 1000:g} ms (`--timestep`, an option: "
+            "docs/PROTOCOL.md, row 17)."
+        )
+    return out
 
 
 def main(argv=None) -> int:
@@ -60,6 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/results/paper")
     ap.add_argument("--command", required=True, help="the command(s) that ran")
     ap.add_argument("--date", required=True)
+    ap.add_argument("--note", default="", help="a paragraph on the run's provenance")
     args = ap.parse_args(argv)
     monitor = os.path.join(args.run, "sweep", "monitor")
     learn = os.path.join(args.run, "learn")
@@ -93,16 +123,18 @@ def main(argv=None) -> int:
     lines = [
         "# The paper's sweep at full scale" + ("" if complete else " (partial)"),
         "",
-        f"Run {args.date} on {cfg.get('device')} (simulation backend "
+        f"Sweep run {args.date} on {cfg.get('device')} (simulation backend "
         f"{cfg.get('backend')}); versions {json.dumps(cfg.get('versions'))}.",
         "",
         "```",
         args.command,
         "```",
         "",
+        *_where(lrn),
         f"Learning: {lrn['episodes']:,} episodes in {lrn['batches']} batches, "
-        f"{lrn['episodes_per_s']:.1f} episodes/s; goal rate of the last batch "
-        f"{lrn['last_batch_goal_rate']:.3f}.",
+        f"{lrn['episodes_per_s']:.1f} episodes/s"
+        + (f" on {lrn['backend']} ({lrn['device']})" if lrn["backend"] else "")
+        + f"; goal rate of the last batch {lrn['last_batch_goal_rate']:.3f}.",
         f"Sweep: {prog['scenarios']} scenarios, {prog['iterations_done']} of at most "
         f"{prog['iterations_planned']} scenario-iterations run, {prog['stopped']} "
         "scenarios stopped by their rule"
@@ -112,6 +144,7 @@ def main(argv=None) -> int:
             else "; the run was cut off before the end, so rows "
             "are of the iterations it reached."
         ),  # fmt: skip
+        *(["", args.note.strip()] if args.note.strip() else []),
         "",
         open(os.path.join(monitor, "summary.md")).read().strip(),
         "",

@@ -146,8 +146,18 @@ def test_paper_results_copies_the_small_files_and_says_how_far_the_run_got(
     assert "1 scenarios stopped" in text and "| none | **unaffected** |" in text
     # learning: 6,144 episodes in 4096/40 + 2048/80 = 128 s; last batch 512 goal
     # of 2,048
-    assert "6,144 episodes in 2 batches, 48.0 episodes/s" in text
+    assert "6,144 episodes in 2 batches, 48.0 episodes/s on mjx (cuda:0)" in text
     assert "goal rate of the last batch 0.250" in text
+    assert "Pipe: 54,268 states from 101,920 rollouts in 90.0 s" in text
+    assert "Physics step" not in text and "provenance" not in text  # 2 ms, no note
+    # a run at 5 ms says so, and a --note is its own paragraph
+    cfg = json.load(open(f"{run}/learn/config.json")) | dict(learn_timestep=0.005)
+    _write(f"{run}/learn/config.json", cfg)
+    assert R.main([run, "--out", out, "--command", "c", "--date", "D",
+                   "--note", "Learned elsewhere (provenance)."]) == 0  # fmt: skip
+    text = open(f"{out}/README.md").read()
+    assert "Physics step 5 ms (`--timestep`" in text
+    assert "\n\nLearned elsewhere (provenance).\n\n" in text
     assert sorted(os.listdir(f"{out}/scenarios")) == ["a", "b"]
     assert os.listdir(f"{out}/scenarios/a") == ["iterations.jsonl"]
     assert os.path.exists(f"{out}/learn/metrics.jsonl")
