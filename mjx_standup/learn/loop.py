@@ -226,12 +226,13 @@ def _terminal_code(sid, table: StateTable):
 
 def start_states(k: int) -> jax.Array:
     """The states [k] that k episodes start in: the initial state
-    (`mapper.INIT_STATE`), whatever the noise of the reset pose. The DTMC starts
-    there; mapped, a pose with the paper preset's ±2° initial joint noise lies
-    farther than FAR_DISTANCE from every stored state for about 46 % of robots in
-    the paper's pipe (the pipe stores the unperturbed reset pose only), so such an
-    episode would start in far and end before its first action (σ's reset action
-    in monitoring). After the first action the robots are on stored states again."""
+    (`mapper.INIT_STATE`), as the DTMC does, whatever the reset pose reads (its
+    joint noise, a stuck encoder's zero). Mapped, a pose with the paper preset's
+    ±2° initial joint noise lies farther than FAR_DISTANCE from every stored state
+    for about 46 % of robots in the paper's pipe (the pipe stores the unperturbed
+    reset pose only), so such an episode would start in far and end before its
+    first action (σ's reset action in monitoring). After the first action the
+    robots are on stored states again."""
     return jnp.full(k, INIT_STATE, jnp.int32)
 
 
