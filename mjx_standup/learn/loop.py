@@ -231,8 +231,8 @@ def start_states(k: int) -> jax.Array:
     ±2° initial joint noise lies farther than FAR_DISTANCE from every stored state
     for about 46 % of robots in the paper's pipe (the pipe stores the unperturbed
     reset pose only), so such an episode would start in far and end before its
-    first action (σ's reset action in monitoring). After the first action the
-    robots are on stored states again."""
+    first action (σ's reset action in monitoring); after the first scripted
+    action none of 256 such robots was far."""
     return jnp.full(k, INIT_STATE, jnp.int32)
 
 
