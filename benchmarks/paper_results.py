@@ -21,7 +21,7 @@ import os
 import shutil
 import sys
 
-from benchmarks.paper_table import learning_rate, read_jsonl
+from benchmarks.paper_table import learning_rate, other_step_ms, read_jsonl
 
 SCENARIO_FILES = ("iterations.csv", "iterations.jsonl", "outcomes.png",
                   "probabilities.png")  # fmt: skip
@@ -75,10 +75,11 @@ def _where(lrn: dict) -> list[str]:
             f"rollouts in {pipe.get('seconds', 0):.1f} s on {lrn['pipe_device']} "
             f"({lrn['pipe_date']})."
         )
-    if lrn["timestep"] and abs(lrn["timestep"] - 0.002) > 1e-12:
+    ms = other_step_ms(lrn["timestep"])
+    if ms is not None:
         out.append(
-            f"Physics step {lrn['timestep'] * 1000:g} ms (`--timestep`, an option: "
-            "docs/PROTOCOL.md, row 17)."
+            f"Physics step {ms:g} ms (`--timestep`, an option: docs/PROTOCOL.md, "
+            "row 17)."
         )
     return out
 

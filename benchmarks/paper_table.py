@@ -109,11 +109,17 @@ def _runs(run: str) -> list[str]:
     return sorted(found)
 
 
+def other_step_ms(seconds) -> float | None:
+    """A run's physics step in ms when it is not the model's 2 ms, else None."""
+    if isinstance(seconds, (int, float)) and abs(seconds - 0.002) > 1e-12:
+        return seconds * 1e3
+    return None
+
+
 def _step(seconds) -> str:
     """', 5 ms' for a run whose physics step is not the model's 2 ms."""
-    if isinstance(seconds, (int, float)) and abs(seconds - 0.002) > 1e-12:
-        return f", {seconds * 1e3:g} ms"
-    return ""
+    ms = other_step_ms(seconds)
+    return "" if ms is None else f", {ms:g} ms"
 
 
 def pipe_rows(run: str) -> list[dict]:

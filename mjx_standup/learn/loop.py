@@ -308,8 +308,8 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
             table, grid, params):  # fmt: skip
         k_reset, k_act, start = _streams(keys, start_mode)
         state = reset(k_reset, params)
-        sid = start_states(keys.shape[0])
         local = keys.shape[0]  # this device's robots (all of them unsharded)
+        sid = start_states(local)
         alive = jnp.ones(local, bool)
 
         def body(carry):
