@@ -64,6 +64,9 @@ VARIANTS = {
     "f32-dt2.5": V(timestep=0.0025),
     "f32-dt5": V(timestep=0.005),
     "f32-dt10": V(timestep=0.01),
+    # The paper runs' 5 ms step with the solver lever that keeps the stand-up on
+    # MuJoCo C (BENCHMARKS.md): the cheapest MJX physics still to be validated.
+    "f32-dt5-solver2": V(iterations=2, ls_iterations=4, timestep=0.005),
 }
 
 

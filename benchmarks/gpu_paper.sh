@@ -71,7 +71,7 @@ fi
 # TIMESTEP=0.005 runs every mjx-standup command with that physics step (an
 # option, docs/PROTOCOL.md row 17: about 2x less physics, the stand-up as
 # reliable); a run keeps the step its pipe was made with.
-MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}"
+MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
 # stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).
@@ -179,11 +179,14 @@ profile)
   # The short form of `levers` for a call of about 5 minutes: the MJX step
   # breakdown, float32 as it is, with 2 solver iterations (the lever that keeps
   # the stand-up on MuJoCo C, BENCHMARKS.md) and with both old levers; the C peer.
+  # VARIANTS=a,b,... times other variants (benchmarks/gpu_levers.py), and
+  # BREAKDOWN=0 leaves the breakdown out (its compiles take about 70 s).
   stage c_peer 45 python3 -m benchmarks.bench_sim --batch 4096 --backends mujoco \
     --threads 16 --out runs/gpu/c4096.json
   stage levers $((LIMIT - 90)) python3 -m benchmarks.gpu_levers --batch 4096 \
-    --breakdown-batch 8192 --budget $((LIMIT - 150)) --variants f32,f32-solver2,f32-both \
-    --out runs/gpu/levers.jsonl
+    --breakdown-batch 8192 --budget $((LIMIT - 150)) \
+    --variants ${VARIANTS:-f32,f32-solver2,f32-both} \
+    $([ "${BREAKDOWN:-1}" = 0 ] && echo --no-breakdown) --out runs/gpu/levers.jsonl
   ;;
 stream)
   # Issue 12, item 3: no lockstep. The pipe on the host's cores gives the states.
@@ -235,7 +238,9 @@ paper)
   # and Q, the counts and verify on the GPU (C outran MJX on this host,
   # BENCHMARKS.md), resumable across calls: each call goes on from what the last
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
-  # the pipe, then 100K learning episodes, then the sweep. MJX_PEER=SECONDS first
+  # the pipe, then 100K learning episodes, then the sweep. LEARN_BACKEND=hybrid
+  # learns on MJX and MuJoCo C at once (--mjx-share, default 0.5: MJX_SHARE);
+  # DTYPE=float32 sets --dtype. MJX_PEER=SECONDS first
   # times two MJX learning batches on the same pipe and seed (runs/gpu/learn_mjx),
   # the peer of the C learning numbers. Leave LIMIT ≥ 60 s under the call's
   # timeout: the end packs the results and resume.tar (a paper sweep's σ tables
@@ -249,7 +254,7 @@ paper)
     stage learn_mjx "$MJX_PEER" $MJX --backend mjx learn --preset $P \
       --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_mjx --json
   fi
-  learned runs/gpu/learn || stage learn_c 600 $MJX --backend mujoco learn \
+  learned runs/gpu/learn || stage learn_c 600 $MJX --backend ${LEARN_BACKEND:-mujoco} learn \
     --preset $P --checkpoint-every 1 --out runs/gpu/learn --json \
     $(learn_resume runs/gpu/learn)
   learned runs/gpu/learn && stage sweep 600 $MJX --backend mujoco sweep \
