@@ -32,11 +32,9 @@ class PipelineError(ValueError):
 
 
 def _device(env) -> str:
-    if env.backend == "mujoco":
-        return f"MuJoCo C, {os.cpu_count()} threads"
-    import jax
+    from mjx_standup.sim.cpu_batch import describe
 
-    return f"MJX on {jax.devices()[0]}"
+    return describe(env)
 
 
 # ------------------------------------------------------------------ stages
@@ -85,6 +83,8 @@ def statespace(
         from mjx_standup.sim.cpu_batch import make_env
 
         env = make_env()
+    if env.backend == "hybrid":
+        env = env.cpu  # a hybrid run's pipe plays on MuJoCo C (HybridEnv)
     config = dict(
         command="statespace",
         preset=preset,

@@ -214,9 +214,9 @@ def test_streamed_episodes_equal_the_lockstep_program(
             np.testing.assert_array_equal(have, want, err_msg=name)
 
 
-def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_cfg):
-    """The same 4 perturbed robots (joint noise 2°, friction 0.8..1.2, one with a
-    dead knee), keys and Q on both backends: the same episodes, robot by robot."""
+def _four_robots(tiny_states, learn_cfg):
+    """4 perturbed robots (joint noise 2°, friction 0.8..1.2, one with a dead knee),
+    their keys, Q and the play arguments of the C/MJX tests below."""
     import dataclasses
     import math
 
@@ -224,7 +224,6 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
     import jax.numpy as jnp
 
     from mjx_standup.learn import qlearn
-    from mjx_standup.sim.cpu_batch import make_env
     from mjx_standup.sim.env import EnvParams
     from mjx_standup.sim.faults import parse_fault
 
@@ -239,6 +238,17 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
     )
     # MJX streams the episodes through 2 robots (the program of the test above).
     kw = dict(max_steps=learn_cfg.max_steps, epsilon=0.5, start_mode=1, slots=2)
+    return keys, params, q, table, grid, kw
+
+
+def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_cfg):
+    """The same 4 perturbed robots (joint noise 2°, friction 0.8..1.2, one with a
+    dead knee), keys and Q on both backends: the same episodes, robot by robot."""
+    import jax.numpy as jnp
+
+    from mjx_standup.sim.cpu_batch import make_env
+
+    keys, params, q, table, grid, kw = _four_robots(tiny_states, learn_cfg)
     group = jnp.zeros(4, jnp.int32)
     rec = [
         loop.play(env, keys, q, group, params, table, grid, **kw)
@@ -253,6 +263,58 @@ def test_mujoco_c_backend_plays_the_episodes_of_mjx(mjx_env, tiny_states, learn_
             np.where(valid, np.asarray(rec[1][k]), 0),
             err_msg=str(k),
         )
+
+
+def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
+    mjx_env, sim_env, tiny_states, learn_cfg, monkeypatch
+):
+    """8 robots, the 4 above twice, on a HybridEnv with share 0.5: the first 4
+    play on MJX and the last 4 on MuJoCo C at once, and each half's record is
+    exactly what its backend gives alone (every field, padding included)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_standup.sim.cpu_batch import HybridEnv
+
+    keys, params, q, table, grid, kw = _four_robots(tiny_states, learn_cfg)
+    env = HybridEnv(mjx_env, sim_env, share=0.5)
+    assert env.mjx_split(8) == 4 and env.backend == "hybrid"
+    assert env.timestep == sim_env.timestep  # the rest is MuJoCo C's
+    twice = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), (keys, params))
+    group = jnp.zeros(8, jnp.int32)
+    on_c = []  # the C program's robots and value tables, per call
+    play_c = loop._play_c
+    monkeypatch.setattr(
+        loop,
+        "_play_c",
+        lambda env, keys, values, *a: (
+            on_c.append((len(keys), len(values))) or play_c(env, keys, values, *a)
+        ),
+    )
+    rec = loop.play(env, *twice[:1], q, group, twice[1], table, grid, **kw)
+    assert on_c == [(4, 1)]
+    alone = [
+        loop.play(e, keys, q, group[:4], params, table, grid, **kw)
+        for e in (mjx_env, sim_env)
+    ]
+    assert np.asarray(alone[1].valid).sum() >= 4
+    for name in loop.Episodes._fields:
+        have = np.asarray(getattr(rec, name))
+        assert have.shape == (learn_cfg.max_steps, 8), name
+        for half, want in zip((slice(0, 4), slice(4, 8)), alone):
+            np.testing.assert_array_equal(
+                have[:, half], np.asarray(getattr(want, name)), err_msg=name
+            )
+
+
+def test_the_host_half_of_a_hybrid_batch_copies_only_its_value_tables():
+    """Robots of groups 3, 1, 3 of 5 value tables: tables 1 and 3, indexed 1, 0, 1."""
+    values = np.arange(5.0)[:, None, None] * np.ones((5, 2, 730))
+    tables, index = loop._tables_of(values, [3, 1, 3])
+    np.testing.assert_array_equal(np.asarray(tables)[:, 0, 0], [1.0, 3.0])
+    np.testing.assert_array_equal(np.asarray(index), [1, 0, 1])
+    picked = np.asarray(tables)[np.asarray(index)]
+    np.testing.assert_array_equal(picked, values[[3, 1, 3]])
 
 
 def test_every_episode_starts_in_the_initial_state(sim_env, tiny_states):

@@ -12,7 +12,7 @@ import os
 import sys
 
 from mjx_standup.cli import learn, monitor, sim, verify
-from mjx_standup.cli.args import Parser, UserError, timestep
+from mjx_standup.cli.args import Parser, UserError, share, timestep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,10 +28,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--backend",
-        choices=["auto", "mjx", "mujoco"],
+        choices=["auto", "mjx", "mujoco", "hybrid"],
         default=os.environ.get("MJX_STANDUP_BACKEND", "auto"),
-        help="simulator of every command: MJX, MuJoCo C, or auto (MuJoCo C when "
-        "JAX runs on a CPU, MJX on an accelerator; default, or $MJX_STANDUP_BACKEND)",
+        help="simulator of every command: MJX, MuJoCo C, hybrid (each batch of "
+        "episodes split between MJX on the accelerator and MuJoCo C on the host's "
+        "cores, played at once; the pipe on MuJoCo C), or auto (MuJoCo C when JAX "
+        "runs on a CPU, MJX on an accelerator; default, or $MJX_STANDUP_BACKEND)",
+    )
+    p.add_argument(
+        "--mjx-share",
+        type=share,
+        metavar="FRACTION",
+        default=os.environ.get("MJX_STANDUP_MJX_SHARE") or None,
+        help="under --backend hybrid, the fraction of each batch on MJX (default "
+        "0.5, or $MJX_STANDUP_MJX_SHARE); a run's results depend on it",
     )
     p.add_argument(
         "--timestep",
@@ -147,6 +157,8 @@ def main(argv=None) -> int:
         os.environ["MJX_STANDUP_BACKEND"] = args.backend
         if args.timestep is not None:
             os.environ["MJX_STANDUP_TIMESTEP"] = repr(float(args.timestep))
+        if args.mjx_share is not None:
+            os.environ["MJX_STANDUP_MJX_SHARE"] = repr(float(args.mjx_share))
     except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2

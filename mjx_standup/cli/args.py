@@ -73,6 +73,14 @@ def timestep(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{e} (e.g. 0.002, 0.0025, 0.005)") from None
 
 
+def share(text: str) -> float:
+    """A fraction in the closed interval [0, 1]."""
+    value = _float(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return value
+
+
 def probability(text: str) -> float:
     """A number in the open interval (0, 1)."""
     value = _float(text)

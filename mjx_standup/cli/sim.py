@@ -69,6 +69,8 @@ def cmd_scripted(args) -> int:
 
     actions = parse_actions(args.actions)
     backend = resolve(args.backend)
+    if backend == "hybrid":  # one robot: nothing to split; MuJoCo C plays it
+        backend = "mujoco"
     t0 = time.perf_counter()
     steps, frames, model = scripted_steps(
         backend, actions, args.fault, args.noise, args.friction, args.seed
@@ -104,7 +106,7 @@ def add_commands(sub) -> None:
     s = sub.add_parser("scripted", help="play the scripted stand-up sequence")
     s.add_argument(
         "--backend",
-        choices=["auto", "mjx", "mujoco"],
+        choices=["auto", "mjx", "mujoco", "hybrid"],
         default=argparse.SUPPRESS,
         help="as the global --backend (default: auto)",
     )

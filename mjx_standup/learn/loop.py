@@ -481,7 +481,17 @@ def play(
     """
     batch = int(jnp.shape(group)[0])
     eps = jnp.broadcast_to(jnp.asarray(epsilon, jnp.float32), (batch,))
-    if getattr(env, "backend", "mjx") == "mujoco":
+    backend = getattr(env, "backend", "mjx")
+    if backend == "hybrid":
+        return _play_hybrid(
+            env, keys, values, group, params, table, grid, eps,
+            dict(
+                max_steps=max_steps, rewards=rewards, sample_mode=sample_mode,
+                start_mode=start_mode, action_decay=action_decay, slots=slots,
+                lockstep=lockstep,
+            ),
+        )  # fmt: skip
+    if backend == "mujoco":
         return _play_c(
             env, keys, values, group, params, table, grid, max_steps, rewards,
             eps, sample_mode, start_mode, action_decay,
@@ -580,6 +590,105 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
         sid = sid2
         alive = alive & ~done
     return rec.map(jnp.asarray)
+
+
+def _host_device():
+    """JAX's CPU device, where the MuJoCo C half of a hybrid batch runs its small
+    programs (action choice, state mapping) so that they never queue behind the
+    MJX half's long program on the accelerator; None where JAX has no CPU
+    platform (JAX_PLATFORMS without cpu)."""
+    try:
+        return jax.devices("cpu")[0]
+    except RuntimeError:
+        return None
+
+
+def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
+    """`play` on a `HybridEnv`: the first `env.mjx_split(B)` robots on MJX, in a
+    thread of their own (its compile and dispatch; the program then runs on the
+    accelerator), the rest on MuJoCo C in this thread at the same time, their
+    JAX steps on the CPU device; the record is both halves side by side, each
+    robot's columns those its backend gives alone. `env.last_split` tells how
+    long each half took (seconds, until its record was ready)."""
+    import concurrent.futures
+    import time
+
+    batch = int(np.shape(group)[0])
+    k = env.mjx_split(batch)
+    if k in (0, batch):  # all on one backend
+        t0 = time.perf_counter()
+        sub = env.cpu if k == 0 else env.mjx
+        rec = play(sub, keys, values, group, params, table, grid, epsilon=eps, **kw)
+        jax.block_until_ready(rec)
+        s = time.perf_counter() - t0
+        env.last_split = dict(
+            mjx_robots=k, mujoco_robots=batch - k, mjx_s=s if k else 0.0,
+            mujoco_s=0.0 if k else s,
+        )  # fmt: skip
+        return rec
+
+    def part(x, lo, hi):
+        return jax.tree_util.tree_map(lambda a: a[lo:hi], x)
+
+    mjx_kw = dict(kw)
+    c_kw = {n: kw[n] for n in ("max_steps", "rewards", "sample_mode", "start_mode")}
+    c_kw["action_decay"] = kw["action_decay"]
+    # The host half's inputs, copied to the CPU before the MJX half is queued
+    # (a copy after it would wait for it): only the value tables its robots use.
+    host = _host_device()
+    host_in = (
+        *_tables_of(values, np.asarray(group)[k:]),
+        part(keys, k, batch),
+        part(params, k, batch),
+        eps[k:],
+        table,
+        grid,
+    )
+    if host is not None:
+        host_in = jax.device_put(host_in, host)
+    t0 = time.perf_counter()
+
+    def mjx_half():
+        rec = play(
+            env.mjx, part(keys, 0, k), values, part(group, 0, k),
+            part(params, 0, k), table, grid, epsilon=eps[:k], **mjx_kw,
+        )  # fmt: skip
+        jax.block_until_ready(rec)
+        return rec, time.perf_counter() - t0
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        mjx_future = pool.submit(mjx_half)
+        v, g, kk, p, e, tb, gr = host_in
+        if host is None:
+            c_rec = _play_c_host(env.cpu, kk, v, g, p, tb, gr, e, c_kw)
+        else:
+            with jax.default_device(host):
+                c_rec = _play_c_host(env.cpu, kk, v, g, p, tb, gr, e, c_kw)
+        c_rec = c_rec.map(np.asarray)
+        c_s = time.perf_counter() - t0
+        mjx_rec, mjx_s = mjx_future.result()
+    env.last_split = dict(
+        mjx_robots=k, mujoco_robots=batch - k, mjx_s=mjx_s, mujoco_s=c_s
+    )
+    return Episodes(
+        *(jnp.concatenate([a, jnp.asarray(b)], axis=1) for a, b in zip(mjx_rec, c_rec))
+    )
+
+
+def _tables_of(values, group):
+    """(the value tables [G', S, 730] that robots of `group` [b] use, each robot's
+    index into them [b]): what the MuJoCo C half of a hybrid batch copies to the
+    host (a monitoring batch has one table per scenario)."""
+    used = np.unique(np.asarray(group))
+    index = np.searchsorted(used, np.asarray(group))
+    return jnp.asarray(values)[jnp.asarray(used)], jnp.asarray(index, jnp.int32)
+
+
+def _play_c_host(env, keys, values, group, params, table, grid, eps, kw):
+    return _play_c(
+        env, keys, values, group, params, table, grid, kw["max_steps"],
+        kw["rewards"], eps, kw["sample_mode"], kw["start_mode"], kw["action_decay"],
+    )  # fmt: skip
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):

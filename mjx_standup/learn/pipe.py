@@ -188,6 +188,8 @@ def generate(
         from mjx_standup.sim.cpu_batch import make_env
 
         env = make_env()
+    if getattr(env, "backend", "mjx") == "hybrid":
+        env = env.cpu  # the pipe's branches on MuJoCo C (HybridEnv)
     done = open_parts(cfg, env, None, False) if parts is None else parts
     if getattr(env, "backend", "mjx") == "mujoco":
         init_obs, obs_out, keep_out = _samples_c(cfg, env, progress, done)

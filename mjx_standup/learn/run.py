@@ -187,6 +187,16 @@ def env_for_run(run: str, env=None):
     return env
 
 
+def _device(env) -> str:
+    """`learn_device` of config.json: JAX's device (Q, counts, mapping; MJX's
+    physics), or both simulators of a hybrid run."""
+    if getattr(env, "backend", "mjx") == "hybrid":
+        from mjx_standup.sim.cpu_batch import describe
+
+        return describe(env)
+    return str(jax.devices()[0])
+
+
 def learn(
     run: str,
     cfg: loop.LearnConfig,
@@ -256,8 +266,9 @@ def learn(
         meta.update(
             learn=_config_dict(cfg),
             learn_versions=dict(jax=jax.__version__),
-            learn_device=str(jax.devices()[0]),
+            learn_device=_device(env),
             learn_backend=env.backend,
+            **({"learn_mjx_share": env.share} if env.backend == "hybrid" else {}),
             learn_motion=env.motion.to_dict(),
             learn_timestep=getattr(env, "timestep", None),
         )
@@ -301,6 +312,8 @@ def learn(
             counts_rows=int(counts.size),
             counts_overflow=float(counts.overflow),
         )
+        if getattr(env, "last_split", None):  # hybrid: each half's seconds
+            line["split"] = env.last_split
         with open(metrics, "a") as f:
             f.write(json.dumps(line) + "\n")
         done += 1

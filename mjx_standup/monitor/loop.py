@@ -254,9 +254,11 @@ class _Monitor:
         return _State(0, list(self.sigma0s), counts, [int(Stop.RUNNING)] * k)
 
     def env_device(self) -> str:
-        if self.env.backend == "mujoco":
-            return f"MuJoCo C, {os.cpu_count()} threads"
-        return str(jax.devices()[0])
+        if self.env.backend == "mjx":
+            return str(jax.devices()[0])
+        from mjx_standup.sim.cpu_batch import describe
+
+        return describe(self.env)
 
     def _resume(self) -> _State:
         if not os.path.exists(self.ckpt):

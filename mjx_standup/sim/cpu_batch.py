@@ -8,7 +8,8 @@ in the same order as `CpuStandup` draws them, so robot i of a batch and a
 `CpuStandup` with the same seed and settings play the same episode. Robots that
 have settled or ended cost nothing: every control period steps only the robots
 still moving, in MuJoCo's own threads (`mujoco.batch`), with the period's setpoints
-computed for all of them at once in NumPy.
+computed for all of them at once in NumPy. `HybridEnv` pairs this backend with
+MJX: each batch of episodes split between them, played at once (learn.loop.play).
 """
 
 from __future__ import annotations
@@ -247,13 +248,72 @@ class CpuEnv:
         return qpos
 
 
-BACKENDS = ("auto", "mjx", "mujoco")
+class HybridEnv:
+    """MJX on the accelerator and MuJoCo C on the host's cores at once: every batch
+    of episodes (`learn.loop.play`: learning and monitoring) is split, its first
+    `mjx_split(B)` robots on MJX and the rest on MuJoCo C, both playing at the
+    same time; what is not a batch of episodes (the pipe, scripted runs) runs on
+    MuJoCo C, whose attributes this object otherwise has. The split depends on
+    B and `share` only, so a run is reproducible; each robot's episode is the
+    one its backend plays alone (tested)."""
+
+    backend = "hybrid"
+
+    def __init__(self, mjx_env, cpu_env: CpuEnv, share: float = 0.5):
+        self.mjx = mjx_env
+        self.cpu = cpu_env
+        self.share = check_share(share)
+
+    def __getattr__(self, name):
+        if name in ("mjx", "cpu"):  # not set yet (copy, unpickling)
+            raise AttributeError(name)
+        return getattr(self.cpu, name)
+
+    def mjx_split(self, batch: int) -> int:
+        """How many of a batch of `batch` robots play on MJX (the first ones)."""
+        return int(round(self.share * batch))
+
+
+def check_share(share) -> float:
+    """The fraction of each batch on MJX under `hybrid`: a number in [0, 1]."""
+    try:
+        x = float(share)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"the MJX share must be a number in [0, 1], got {share!r}"
+        ) from None
+    if not 0.0 <= x <= 1.0:
+        raise ValueError(f"the MJX share must be in [0, 1], got {share!r}")
+    return x
+
+
+def share_setting(share: float | None = None) -> float:
+    """The MJX share asked for: `share`, else $MJX_STANDUP_MJX_SHARE (the command
+    line's --mjx-share sets it), else 0.5."""
+    if share is None:
+        share = os.environ.get("MJX_STANDUP_MJX_SHARE") or 0.5
+    return check_share(share)
+
+
+BACKENDS = ("auto", "mjx", "mujoco", "hybrid")
+
+
+def describe(env) -> str:
+    """Where an environment simulates, in words (run files' `device`)."""
+    threads = f"MuJoCo C, {os.cpu_count()} threads"
+    if env.backend == "mujoco":
+        return threads
+    import jax
+
+    if env.backend == "hybrid":
+        return f"MJX on {jax.devices()[0]} ({env.share:.0%} of each batch) + {threads}"
+    return f"MJX on {jax.devices()[0]}"
 
 
 def resolve(backend: str | None = None) -> str:
-    """'mjx' or 'mujoco' for a backend name (None: $MJX_STANDUP_BACKEND, which the
-    command line's --backend sets, else auto); `auto`: MuJoCo C when JAX runs on
-    a CPU (MJX is about 30x slower there), MJX on an accelerator."""
+    """'mjx', 'mujoco' or 'hybrid' for a backend name (None: $MJX_STANDUP_BACKEND,
+    which the command line's --backend sets, else auto); `auto`: MuJoCo C when
+    JAX runs on a CPU (MJX is about 30x slower there), MJX on an accelerator."""
     if backend is None:
         backend = os.environ.get("MJX_STANDUP_BACKEND", "auto")
     if backend not in BACKENDS:
@@ -280,13 +340,24 @@ def timestep_setting(timestep: float | None = None) -> float | None:
 
 
 def make_env(
-    backend: str | None = None, model_path=None, motion_cfg=None, timestep=None
+    backend: str | None = None,
+    model_path=None,
+    motion_cfg=None,
+    timestep=None,
+    share: float | None = None,
 ):
-    """`StandupEnv` (MJX) or `CpuEnv` (MuJoCo C) for a backend name (`resolve`),
-    with the physics step `timestep_setting(timestep)`."""
+    """`StandupEnv` (MJX), `CpuEnv` (MuJoCo C) or `HybridEnv` (both, MJX taking
+    `share_setting(share)` of each batch) for a backend name (`resolve`), with
+    the physics step `timestep_setting(timestep)`."""
     timestep = timestep_setting(timestep)
-    if resolve(backend) == "mujoco":
+    name = resolve(backend)
+    share = share_setting(share) if name == "hybrid" else None
+    if name == "mujoco":
         return CpuEnv(model_path, motion_cfg, timestep=timestep)
     from mjx_standup.sim.env import StandupEnv
 
-    return StandupEnv(model_path, motion_cfg, timestep=timestep)
+    mjx_env = StandupEnv(model_path, motion_cfg, timestep=timestep)
+    if name == "hybrid":
+        cpu_env = CpuEnv(model_path, motion_cfg, timestep=timestep)
+        return HybridEnv(mjx_env, cpu_env, share)
+    return mjx_env

@@ -1,0 +1,96 @@
+"""`--backend hybrid`: the share option and its errors, the pipe on MuJoCo C, a run
+that records its share and each batch's split; the batch split itself is checked
+robot by robot in tests/test_learn_loop.py."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import TINY_PIPE
+
+from mjx_standup.learn import pipe
+from mjx_standup.learn import run as R
+from mjx_standup.sim.cpu_batch import HybridEnv, make_env
+
+
+def test_make_env_hybrid_reads_the_share(monkeypatch):
+    monkeypatch.delenv("MJX_STANDUP_MJX_SHARE", raising=False)
+    env = make_env("hybrid")
+    assert isinstance(env, HybridEnv) and env.share == 0.5
+    assert env.mjx.backend == "mjx" and env.cpu.backend == "mujoco"
+    assert [env.mjx_split(b) for b in (1, 4, 7, 4096)] == [0, 2, 4, 2048]
+    monkeypatch.setenv("MJX_STANDUP_MJX_SHARE", "0.25")
+    assert make_env("hybrid").mjx_split(4096) == 1024
+    for bad in ("1.5", "-0.1", "half", "nan"):
+        monkeypatch.setenv("MJX_STANDUP_MJX_SHARE", bad)
+        with pytest.raises(ValueError, match="MJX share must be"):
+            make_env("hybrid")
+    make_env("mujoco")  # the share is read only for the hybrid backend
+
+
+def test_a_hybrid_pipe_is_the_mujoco_c_pipe(tmp_path, tiny_states):
+    from mjx_standup import pipeline
+
+    run = str(tmp_path / "run")
+    pipeline.statespace(run, pipe.PipeConfig(**TINY_PIPE), env=make_env("hybrid"))
+    meta = json.load(open(os.path.join(run, "config.json")))
+    assert meta["backend"] == "mujoco" and meta["device"].startswith("MuJoCo C")
+    have, want = np.load(f"{run}/states.npz"), np.load(tiny_states)
+    assert sorted(have.files) == sorted(want.files)
+    for name in want.files:
+        np.testing.assert_array_equal(have[name], want[name], err_msg=name)
+
+
+def test_a_hybrid_run_with_share_0_is_the_mujoco_c_run(
+    tmp_path, tiny_states, learn_cfg, learned_run, sim_env
+):
+    """All of every batch on MuJoCo C: the C run's Q and counts exactly, with
+    the share in config.json and each batch's split in metrics.jsonl."""
+    from mjx_standup.sim.env import StandupEnv
+
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(tiny_states, run / "states.npz")
+    R.learn(str(run), learn_cfg, env=HybridEnv(StandupEnv(), sim_env, share=0.0))
+    meta = json.load(open(run / "config.json"))
+    assert meta["learn_backend"] == "hybrid" and meta["learn_mjx_share"] == 0.0
+    assert "(0% of each batch) + MuJoCo C" in meta["learn_device"]
+    lines = [json.loads(x) for x in open(run / "metrics.jsonl")]
+    assert len(lines) == learn_cfg.episodes // learn_cfg.batch
+    for ln in lines:
+        split = ln["split"]
+        assert (split["mjx_robots"], split["mujoco_robots"]) == (0, learn_cfg.batch)
+        assert split["mjx_s"] == 0.0 and split["mujoco_s"] > 0
+    np.testing.assert_array_equal(
+        np.load(run / "q.npy"), np.load(os.path.join(learned_run, "q.npy"))
+    )
+    have, want = np.load(run / "counts.npz"), np.load(f"{learned_run}/counts.npz")
+    for name in want.files:
+        np.testing.assert_array_equal(have[name], want[name], err_msg=name)
+
+
+def cli(*argv):
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_standup.cli", *argv],
+        capture_output=True,
+        text=True,
+    )
+
+
+@pytest.mark.parametrize("value", ["1.5", "half"])
+def test_the_command_line_refuses_a_bad_share_in_one_line(value):
+    r = cli("--backend", "hybrid", "--mjx-share", value, "scripted")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--mjx-share" in lines[0], r.stderr
+
+
+def test_scripted_under_hybrid_plays_one_robot_on_mujoco_c():
+    r = cli("--backend", "hybrid", "--timestep", "0.005", "scripted", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["backend"] == "mujoco" and out["outcome"] == "goal"
