@@ -172,3 +172,47 @@ def test_faulty_action_collides_and_reset_ends_the_episode():
     env = CpuStandup()
     assert env.step(C.RESET_ACTION) == task.RESET
     assert env.step(394) == task.RESET and env.steps == 0
+
+
+def test_a_batch_applies_the_rules_to_all_robots_at_once_as_one_by_one():
+    """The poses above, one robot each in a MuJoCo C batch (plus a blown-up one):
+    `CpuBatch.flags_of` over all of them equals `flags` robot by robot and each
+    pose's expected outcome."""
+    from mjx_standup.sim.cpu_batch import CpuBatch
+
+    one = CpuStandup()
+    s = one.spec
+    h = s.standing_height
+    arm = np.zeros(18)
+    arm[1], arm[2] = math.radians(90), math.radians(40)
+    poses = [  # (quat, z, joints, peak, expected)
+        ([1, 0, 0, 0], h + 1e-3, None, None, dict(NONE, goal=True)),
+        (about([1, 0, 0], 90), 0.06, None, None, dict(NONE, fallen=True)),
+        (about([0, 1, 0], 90), 0.07, None, None, dict(NONE, fallen=True)),
+        (about([1, 0, 0], 180), 0.083, None, h, dict(NONE, fallen=True)),
+        (about([1, 0, 0], 180), 0.083, None, 0.1, NONE),
+        (about([0, 1, 0], -90), 0.066, None, h, dict(NONE, fallen=True)),
+        ([1, 0, 0, 0], 0.5, arm, None, dict(NONE, collided=True)),
+        (about([0, 1, 0], -90), 0.07, None, None, NONE),
+        (about([0, 1, 0], -90), 0.07, None, None, dict(NONE, unstable=True)),
+    ]
+    b = CpuBatch(len(poses), threads=1)
+    for i, (quat, z, q, peak, _) in enumerate(poses):
+        b.qpos[i] = one.model.qpos0
+        b.qpos[i, 2], b.qpos[i, 3:7] = z, quat
+        b.qpos[i, s.qpos_adr] = 0.0 if q is None else q
+        b.peak[i] = z if peak is None else peak
+    b.qvel[:] = 0.0
+    b.sim.forward()
+    b.qvel[-1, 3] = np.nan  # after forward: only the rule sees it
+    together = b.flags_of(np.arange(len(poses)))
+    names = ("goal", "fallen", "collided", "unstable")
+    for i, (*_, want) in enumerate(poses):
+        alone = b.flags(i)
+        got = {n: bool(together[k][i]) for k, n in enumerate(names)}
+        assert got == {n: bool(alone[k]) for k, n in enumerate(names)}, i
+        assert got == want, i
+    # A subset in another order gives the same robots' flags.
+    part = b.flags_of(np.array([6, 0, 3]))
+    for k in range(4):
+        np.testing.assert_array_equal(part[k], together[k][[6, 0, 3]])

@@ -84,6 +84,7 @@ class CpuBatch:
         self.qpos = self.sim.bind("qpos")
         self.qvel = self.sim.bind("qvel")
         self.ctrl = self.sim.bind("ctrl")
+        self.xmat = self.sim.bind("xmat")
         self._data = mujoco.MjData(self.model)
         self.reset()
 
@@ -129,6 +130,31 @@ class CpuBatch:
     def flags(self, i: int):
         """(goal, fallen, collided, unstable) of robot i, as `CpuStandup.flags`."""
         return data_flags(self.sim.get_data(i, self._data), self.spec, self.peak[i])
+
+    def flags_of(self, ids) -> tuple[np.ndarray, ...]:
+        """(goal, fallen, collided, unstable), each [k], of robots `ids`: `flags`
+        robot by robot, with only the contacts read one robot at a time (the
+        batch binds no contact arrays) and the rules applied to all at once."""
+        s, ids = self.spec, np.asarray(ids, np.int64)
+        dist, geom1, geom2, owner = [], [], [], []
+        for j, i in enumerate(ids):
+            con = self.sim.get_data(int(i), self._data).contact
+            dist.append(np.array(con.dist, float))
+            geom1.append(np.array(con.geom1, np.int64))
+            geom2.append(np.array(con.geom2, np.int64))
+            owner.append(np.full(len(dist[-1]), j))
+        self_hit, head_hit = task.contact_hits(
+            np, s, *(np.concatenate(x) for x in (dist, geom1, geom2))
+        )
+        owner = np.concatenate(owner)
+        k = len(ids)
+        hits = [np.bincount(owner[h], minlength=k) > 0 for h in (self_hit, head_hit)]
+        qpos, qvel = self.qpos[ids], self.qvel[ids]
+        xmat = self.xmat[ids, s.torso_body].reshape(k, 3, 3)
+        return task.posture_flags(
+            np, s, xmat, qpos[:, 2], self.peak[ids], qpos[:, s.qpos_adr], qpos,
+            qvel, *hits,
+        )  # fmt: skip
 
     # -------------------------------------------------------------- step
     def _command(self, ids, actions):
@@ -206,10 +232,9 @@ class CpuBatch:
         self.periods[ids] = k[ids]
         self.steps[ids] += 1
         self.peak[ids] = np.maximum(self.peak[ids], self.qpos[ids, 2])
-        for i in ids:
-            goal_i, fallen, collided, unstable = self.flags(i)
-            collided = collided or bool(self.collides[i, actions[i]])
-            self.outcome[i] = task.outcome(np, goal_i, fallen, collided, unstable)
+        goal, fallen, collided, unstable = self.flags_of(ids)
+        collided = collided | self.collides[ids, actions[ids]]
+        self.outcome[ids] = task.outcome(np, goal, fallen, collided, unstable)
         return self.outcome.copy()
 
 

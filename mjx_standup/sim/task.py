@@ -49,30 +49,48 @@ def observation(xp, com, quat, joints, encoder_ok):
 
 def flags(xp, spec, xmat, height, peak, joints, qpos, qvel, dist, geom1, geom2):
     """(goal, fallen, collided, unstable) booleans for one robot."""
+    self_touch, head_floor = contact_hits(xp, spec, dist, geom1, geom2)
+    return posture_flags(
+        xp, spec, xmat, height, peak, joints, qpos, qvel,
+        xp.any(self_touch), xp.any(head_floor),
+    )  # fmt: skip
+
+
+def contact_hits(xp, spec, dist, geom1, geom2):
+    """Per contact [K]: (a penetrating robot-robot contact, a penetrating
+    head-floor contact)."""
     touching = dist < 0
     robot1 = xp.asarray(spec.robot_geoms)[geom1]
     robot2 = xp.asarray(spec.robot_geoms)[geom2]
-    collided = xp.any(touching & robot1 & robot2)
     head = spec.head_geom
     floor = spec.floor_geom
     head_floor = ((geom1 == head) & (geom2 == floor)) | (
         (geom1 == floor) & (geom2 == head)
     )
+    return touching & robot1 & robot2, touching & head_floor
+
+
+def posture_flags(
+    xp, spec, xmat, height, peak, joints, qpos, qvel, collided, head_down
+):
+    """(goal, fallen, collided, unstable) from the robot's posture and its contact
+    hits reduced to booleans (`contact_hits`); every argument may carry leading
+    batch axes (xmat [..., 3, 3], joints/qpos/qvel [..., n])."""
     h_stand = spec.standing_height
     fallen = (
-        (xp.any(touching & head_floor) & (peak > HEAD_RISEN * h_stand))
-        | (xp.abs(xmat[2, 1]) > SIDE_SIN)
-        | (xmat[2, 0] < PRONE_LIMIT)
+        (head_down & (peak > HEAD_RISEN * h_stand))
+        | (xp.abs(xmat[..., 2, 1]) > SIDE_SIN)
+        | (xmat[..., 2, 0] < PRONE_LIMIT)
         | ((peak > COLLAPSE_PEAK * h_stand) & (height < COLLAPSE_NOW * h_stand))
     )
     goal = (
-        (xmat[2, 2] > UPRIGHT_COS)
+        (xmat[..., 2, 2] > UPRIGHT_COS)
         & (height > GOAL_HEIGHT * h_stand)
-        & (xp.max(xp.abs(joints)) < GOAL_JOINT_TOL)
+        & (xp.max(xp.abs(joints), axis=-1) < GOAL_JOINT_TOL)
     )
-    finite = xp.all(xp.isfinite(qpos)) & xp.all(xp.isfinite(qvel))
+    finite = xp.all(xp.isfinite(qpos), axis=-1) & xp.all(xp.isfinite(qvel), axis=-1)
     unstable = ~finite | (
-        xp.max(xp.abs(xp.where(xp.isfinite(qvel), qvel, 0.0))) > MAX_QVEL
+        xp.max(xp.abs(xp.where(xp.isfinite(qvel), qvel, 0.0)), axis=-1) > MAX_QVEL
     )
     return goal & ~fallen & ~collided, fallen, collided, unstable
 
