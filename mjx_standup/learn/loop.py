@@ -630,9 +630,7 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     def part(x, lo, hi):
         return jax.tree_util.tree_map(lambda a: a[lo:hi], x)
 
-    mjx_kw = dict(kw)
-    c_kw = {n: kw[n] for n in ("max_steps", "rewards", "sample_mode", "start_mode")}
-    c_kw["action_decay"] = kw["action_decay"]
+    c_kw = {n: v for n, v in kw.items() if n not in ("slots", "lockstep")}
     # The host half's inputs, copied to the CPU before the MJX half is queued
     # (a copy after it would wait for it): only the value tables its robots use.
     host = _host_device()
@@ -651,7 +649,7 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     def mjx_half():
         rec = play(
             env.mjx, part(keys, 0, k), values, part(group, 0, k),
-            part(params, 0, k), table, grid, epsilon=eps[:k], **mjx_kw,
+            part(params, 0, k), table, grid, epsilon=eps[:k], **kw,
         )  # fmt: skip
         jax.block_until_ready(rec)
         return rec, time.perf_counter() - t0

@@ -228,6 +228,7 @@ class _Monitor:
             versions=store.versions(),
             device=self.env_device(),
             backend=self.env.backend,
+            **({"mjx_share": self.env.share} if self.env.backend == "hybrid" else {}),
             motion=self.env.motion.to_dict(),
             timestep=timestep,
             # The physical reference of the summary: the scripted stand-up
