@@ -18,6 +18,9 @@
 #   bash benchmarks/gpu_paper.sh paper   # pipe, learn, sweep on MuJoCo C + GPU,
 #                                    # going on from the last call (resumable;
 #                                    # PRESET=tiny tries it on a CPU in a minute)
+#   bash benchmarks/gpu_paper.sh hybrid  # the paper pipe on the host's cores, then
+#                                    # learning batches on --backend hybrid and
+#                                    # the same batches on MuJoCo C alone (peer)
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
@@ -214,6 +217,22 @@ stream1)
   stage learn_c 150 $MJX --backend mujoco learn --preset paper --episodes 4096 \
     --checkpoint-every 1 --out runs/gpu/learn_c --json
   ;;
+hybrid)
+  # MJX and MuJoCo C at once on every learning batch (docs/NUMERICS.md) against
+  # MuJoCo C alone on the same pipe and seed; each hybrid batch's line in
+  # metrics.jsonl has both halves' seconds (`split`). A carried runs/resume.tar
+  # with a pipe saves playing it. TIMESTEP=0.005 DTYPE=float32 as the paper runs.
+  [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
+    statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
+  mkdir -p runs/gpu/learn_c && cp runs/gpu/learn/states.npz runs/gpu/learn/config.json \
+    runs/gpu/learn_c/ 2>/dev/null
+  stage learn_hybrid $((LIMIT * 60 / 100)) $MJX --backend hybrid learn --preset $P \
+    --episodes ${EPISODES:-16384} --checkpoint-every 1 --out runs/gpu/learn --json \
+    $(learn_resume runs/gpu/learn)
+  stage learn_c $((LIMIT * 30 / 100)) $MJX --backend mujoco learn --preset $P \
+    --episodes ${EPISODES:-16384} --checkpoint-every 1 --out runs/gpu/learn_c --json \
+    $(learn_resume runs/gpu/learn_c)
+  ;;
 verify)
   # Issue 12, item 4: one sweep iteration's check and repair at paper size
   # (54,268 states) from σ and the counts: 27 scenarios batched with their models
@@ -273,7 +292,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1, paper, timestep or verify)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1, paper, hybrid, timestep or verify)"
   exit 2
   ;;
 esac
