@@ -280,7 +280,9 @@ def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
     env = HybridEnv(mjx_env, sim_env, share=0.5)
     assert env.mjx_split(8) == 4 and env.backend == "hybrid"
     assert env.timestep == sim_env.timestep  # the rest is MuJoCo C's
-    twice = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), (keys, params))
+    keys2, params2 = jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x, x]), (keys, params)
+    )
     group = jnp.zeros(8, jnp.int32)
     on_c = []  # the C program's robots and value tables, per call
     play_c = loop._play_c
@@ -291,7 +293,7 @@ def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
             on_c.append((len(keys), len(values))) or play_c(env, keys, values, *a)
         ),
     )
-    rec = loop.play(env, *twice[:1], q, group, twice[1], table, grid, **kw)
+    rec = loop.play(env, keys2, q, group, params2, table, grid, **kw)
     assert on_c == [(4, 1)]
     alone = [
         loop.play(e, keys, q, group[:4], params, table, grid, **kw)
