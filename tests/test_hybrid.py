@@ -1,6 +1,6 @@
 """`--backend hybrid`: the share option and its errors, the pipe on MuJoCo C, a run
 that records its share and each batch's split; the batch split itself is checked
-robot by robot in tests/test_learn_loop.py."""
+robot by robot in tests/test_learn_loop.py, the monitor in tests/test_monitor.py."""
 
 import json
 import os
@@ -94,40 +94,3 @@ def test_scripted_under_hybrid_plays_one_robot_on_mujoco_c():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["backend"] == "mujoco" and out["outcome"] == "goal"
-
-
-def test_a_hybrid_monitor_with_share_0_is_the_mujoco_c_monitor(
-    tmp_path, learned_run, sim_env
-):
-    """Two scenarios, two iterations: every row of their iterations.csv equal to
-    the C monitor's (but its wall-clock seconds), and the share in config.json."""
-    import glob
-
-    from mjx_standup.monitor import MonitorConfig, Scenario, monitor
-    from mjx_standup.sim.env import StandupEnv
-
-    cfg = MonitorConfig(iterations=2, episodes=4, max_steps=6, early_stop=False)
-    scenarios = [Scenario("none"), Scenario("action:top1", episodes=3)]
-    hybrid = HybridEnv(StandupEnv(), sim_env, share=0.0)
-    out = {}
-    for name, env in (("c", sim_env), ("hybrid", hybrid)):
-        out[name] = str(tmp_path / name)
-        monitor(learned_run, out[name], scenarios, cfg, env=env)
-    meta = json.load(open(os.path.join(out["hybrid"], "config.json")))
-    assert meta["backend"] == "hybrid" and meta["mjx_share"] == 0.0
-    files = sorted(glob.glob(os.path.join(out["c"], "*", "iterations.csv")))
-    assert len(files) == 2
-    for f in files:
-        rows = [
-            [{k: v for k, v in r.items() if k != "seconds"} for r in read_csv(g)]
-            for g in (f, f.replace(out["c"], out["hybrid"]))
-        ]
-        assert len(rows[0]) == cfg.iterations
-        assert rows[1] == rows[0], os.path.relpath(f, out["c"])
-
-
-def read_csv(path):
-    import csv
-
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))

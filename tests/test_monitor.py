@@ -422,3 +422,30 @@ def test_batched_repair_gives_the_rows_of_one_by_one(
     ):
         for k in x.files:
             np.testing.assert_allclose(x[k], y[k], rtol=1e-9, atol=1e-12)
+
+
+def test_a_hybrid_monitor_with_share_0_is_the_mujoco_c_monitor(
+    monitored, learned_run, sim_env, tmp_path
+):
+    """The scenarios above on `--backend hybrid` with MJX's share 0: every row of
+    their iterations.csv equal to the C monitor's (but its wall-clock seconds),
+    and the share in config.json."""
+    import glob
+
+    from mjx_standup.sim.cpu_batch import HybridEnv
+    from mjx_standup.sim.env import StandupEnv
+
+    out_c, _ = monitored
+    out = str(tmp_path / "hybrid")
+    monitor(learned_run, out, SCENARIOS, CFG, env=HybridEnv(StandupEnv(), sim_env, 0.0))
+    meta = json.load(open(os.path.join(out, "config.json")))
+    assert meta["backend"] == "hybrid" and meta["mjx_share"] == 0.0
+    files = sorted(glob.glob(os.path.join(out_c, "*", "iterations.csv")))
+    assert len(files) == len(SCENARIOS)
+    for f in files:
+        rows = [
+            [{k: v for k, v in r.items() if k != "seconds"} for r in read_csv(g)]
+            for g in (f, f.replace(out_c, out))
+        ]
+        assert len(rows[0]) == CFG.iterations
+        assert rows[1] == rows[0], os.path.relpath(f, out_c)
