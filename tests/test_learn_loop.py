@@ -289,8 +289,8 @@ def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
     monkeypatch.setattr(
         loop,
         "_play_c",
-        lambda env, keys, values, *a: (
-            on_c.append((len(keys), len(values))) or play_c(env, keys, values, *a)
+        lambda env, keys, values, *a, **kw: (
+            on_c.append((len(keys), len(values))) or play_c(env, keys, values, *a, **kw)
         ),
     )
     rec = loop.play(env, keys2, q, group, params2, table, grid, **kw)

@@ -611,6 +611,7 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     robot's columns those its backend gives alone. `env.last_split` tells how
     long each half took (seconds, until its record was ready)."""
     import concurrent.futures
+    import contextlib
     import time
 
     batch = int(np.shape(group)[0])
@@ -657,11 +658,9 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         mjx_future = pool.submit(mjx_half)
         v, g, kk, p, e, tb, gr = host_in
-        if host is None:
-            c_rec = _play_c_host(env.cpu, kk, v, g, p, tb, gr, e, c_kw)
-        else:
-            with jax.default_device(host):
-                c_rec = _play_c_host(env.cpu, kk, v, g, p, tb, gr, e, c_kw)
+        where = contextlib.nullcontext() if host is None else jax.default_device(host)
+        with where:
+            c_rec = _play_c(env.cpu, kk, v, g, p, tb, gr, epsilon=e, **c_kw)
         c_rec = c_rec.map(np.asarray)
         c_s = time.perf_counter() - t0
         mjx_rec, mjx_s = mjx_future.result()
@@ -680,13 +679,6 @@ def _tables_of(values, group):
     used = np.unique(np.asarray(group))
     index = np.searchsorted(used, np.asarray(group))
     return jnp.asarray(values)[jnp.asarray(used)], jnp.asarray(index, jnp.int32)
-
-
-def _play_c_host(env, keys, values, group, params, table, grid, eps, kw):
-    return _play_c(
-        env, keys, values, group, params, table, grid, kw["max_steps"],
-        kw["rewards"], eps, kw["sample_mode"], kw["start_mode"], kw["action_decay"],
-    )  # fmt: skip
 
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
