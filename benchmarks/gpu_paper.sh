@@ -259,7 +259,7 @@ paper)
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
   # the pipe, then 100K learning episodes, then the sweep. LEARN_BACKEND=hybrid
   # learns on MJX and MuJoCo C at once (--mjx-share, default 0.5: MJX_SHARE);
-  # DTYPE=float32 sets --dtype. MJX_PEER=SECONDS first
+  # DTYPE=float32 sets --dtype (C_PEER below). MJX_PEER=SECONDS first
   # times two MJX learning batches on the same pipe and seed (runs/gpu/learn_mjx),
   # the peer of the C learning numbers. Leave LIMIT ≥ 60 s under the call's
   # timeout: the end packs the results and resume.tar (a paper sweep's σ tables
@@ -272,6 +272,15 @@ paper)
     cp runs/gpu/learn/states.npz runs/gpu/learn/config.json runs/gpu/learn_mjx/
     stage learn_mjx "$MJX_PEER" $MJX --backend mjx learn --preset $P \
       --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_mjx --json
+  fi
+  # C_PEER=SECONDS times two learning batches on MuJoCo C alone on the same pipe
+  # and seed (runs/gpu/learn_cpeer): the peer of a LEARN_BACKEND=hybrid run.
+  if [ "${C_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_cpeer/metrics.jsonl ] &&
+    [ -f runs/gpu/learn/states.npz ]; then
+    mkdir -p runs/gpu/learn_cpeer
+    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json runs/gpu/learn_cpeer/
+    stage learn_cpeer "$C_PEER" $MJX --backend mujoco learn --preset $P \
+      --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_cpeer --json
   fi
   learned runs/gpu/learn || stage learn_c 600 $MJX --backend ${LEARN_BACKEND:-mujoco} learn \
     --preset $P --checkpoint-every 1 --out runs/gpu/learn --json \
