@@ -111,6 +111,20 @@ sys.exit(done < -(-learn["episodes"] // learn["batch"]))
 PY
 }
 
+# peer DIR BACKEND SECONDS: two learning batches (8,192 episodes) on BACKEND
+# alone, on the pipe of runs/gpu/learn and its seed, in runs/gpu/DIR (once; none
+# for SECONDS 0): the same-machine peer of the main learning run's numbers.
+peer() {
+  local dir=runs/gpu/$1
+  if [ "$3" -gt 0 ] && [ ! -f "$dir/metrics.jsonl" ] &&
+    [ -f runs/gpu/learn/states.npz ]; then
+    mkdir -p "$dir"
+    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json "$dir/"
+    stage "$1" "$3" $MJX --backend "$2" learn --preset $P --episodes 8192 \
+      --checkpoint-every 1 --out "$dir" --json
+  fi
+}
+
 pack() {
   log "pack"
   # Issue 12's table from whatever this machine's runs left, each row against
@@ -259,29 +273,16 @@ paper)
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
   # the pipe, then 100K learning episodes, then the sweep. LEARN_BACKEND=hybrid
   # learns on MJX and MuJoCo C at once (--mjx-share, default 0.5: MJX_SHARE);
-  # DTYPE=float32 sets --dtype (C_PEER below). MJX_PEER=SECONDS first
-  # times two MJX learning batches on the same pipe and seed (runs/gpu/learn_mjx),
-  # the peer of the C learning numbers. Leave LIMIT ≥ 60 s under the call's
+  # DTYPE=float32 sets --dtype. MJX_PEER=SECONDS first times two MJX learning
+  # batches on the same pipe and seed (runs/gpu/learn_mjx), the peer of the C
+  # learning numbers; C_PEER=SECONDS two on MuJoCo C alone (runs/gpu/learn_cpeer),
+  # the peer of a LEARN_BACKEND=hybrid run. Leave LIMIT ≥ 60 s under the call's
   # timeout: the end packs the results and resume.tar (a paper sweep's σ tables
   # take about 30 s to compress, started within the first 30 s).
   [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
     statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
-  if [ "${MJX_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_mjx/metrics.jsonl ] &&
-    [ -f runs/gpu/learn/states.npz ]; then
-    mkdir -p runs/gpu/learn_mjx
-    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json runs/gpu/learn_mjx/
-    stage learn_mjx "$MJX_PEER" $MJX --backend mjx learn --preset $P \
-      --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_mjx --json
-  fi
-  # C_PEER=SECONDS times two learning batches on MuJoCo C alone on the same pipe
-  # and seed (runs/gpu/learn_cpeer): the peer of a LEARN_BACKEND=hybrid run.
-  if [ "${C_PEER:-0}" -gt 0 ] && [ ! -f runs/gpu/learn_cpeer/metrics.jsonl ] &&
-    [ -f runs/gpu/learn/states.npz ]; then
-    mkdir -p runs/gpu/learn_cpeer
-    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json runs/gpu/learn_cpeer/
-    stage learn_cpeer "$C_PEER" $MJX --backend mujoco learn --preset $P \
-      --episodes 8192 --checkpoint-every 1 --out runs/gpu/learn_cpeer --json
-  fi
+  peer learn_mjx mjx "${MJX_PEER:-0}"
+  peer learn_cpeer mujoco "${C_PEER:-0}"
   learned runs/gpu/learn || stage learn_c 600 $MJX --backend ${LEARN_BACKEND:-mujoco} learn \
     --preset $P --checkpoint-every 1 --out runs/gpu/learn --json \
     $(learn_resume runs/gpu/learn)
