@@ -284,14 +284,18 @@ def markdown(rows: list[dict]) -> str:
             return f"{x:,.0f}"
         return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
 
-    lines = ["| row | today | target | met | gap |", "| --- | --- | --- | --- | --- |"]
+    lines = [
+        "| row | today | target | met | gap | from |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for r in rows:
         sign = "≥" if r["unit"] in ("steps/s", "episodes/s") else "≤"
         met = "—" if r["met"] is None else ("yes" if r["met"] else "no")
         gap = "—" if r["gap"] is None else f"{r['gap']:.2f}×"
         today = num(r["today"]) + ("" if r["today"] is None else f" {r['unit']}")
         lines.append(f"| {r['row']} | {today} | {sign} "
-                     f"{num(r['target'])} {r['unit']} | {met} | {gap} |")  # fmt: skip
+                     f"{num(r['target'])} {r['unit']} | {met} | {gap} | "
+                     f"{r.get('source', '')} |")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -106,6 +106,13 @@ def test_each_row_against_its_target(run):
     verify = rows["check + repair per scenario-iteration, 54268 states, 9 scenarios "
                   "batched"]  # fmt: skip
     assert verify["today"] == 4.0 and not verify["warm"] and verify["gap"] == 4.0
+    # the markdown names each row's run directory: the run and its peer apart
+    md = T.markdown(T.table(run)).splitlines()
+    assert md[0].endswith("| gap | from |")
+    assert "| learn --preset paper (mujoco) | 160 episodes/s |" in "\n".join(md)
+    assert [ln.rsplit("|", 2)[1].strip() for ln in md if "(mjx)" in ln] == ["learn"]
+    assert any(ln.startswith("| learn --preset paper (mujoco) ") and
+               ln.endswith("| learn_c |") for ln in md)  # fmt: skip
 
 
 def test_missing_files_read_not_measured_and_the_cli_writes_json(run, tmp_path):
