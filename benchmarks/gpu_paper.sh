@@ -283,7 +283,8 @@ paper)
     statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   peer learn_mjx mjx "${MJX_PEER:-0}"
   peer learn_cpeer mujoco "${C_PEER:-0}"
-  learned runs/gpu/learn || stage learn_c 600 $MJX --backend ${LEARN_BACKEND:-mujoco} learn \
+  learned runs/gpu/learn || stage learn_${LEARN_BACKEND:-mujoco} 600 $MJX \
+    --backend ${LEARN_BACKEND:-mujoco} learn \
     --preset $P --checkpoint-every 1 --out runs/gpu/learn --json \
     $(learn_resume runs/gpu/learn)
   learned runs/gpu/learn && stage sweep 600 $MJX --backend mujoco sweep \
