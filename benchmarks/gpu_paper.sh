@@ -112,16 +112,19 @@ PY
 }
 
 # peer DIR BACKEND SECONDS: two learning batches (8,192 episodes) on BACKEND
-# alone, on the pipe of runs/gpu/learn and its seed, in runs/gpu/DIR (once; none
-# for SECONDS 0): the same-machine peer of the main learning run's numbers.
+# alone, on the pipe of runs/gpu/learn and its seed, in runs/gpu/DIR (none for
+# SECONDS 0): the same-machine peer of the main learning run's numbers. A peer
+# cut short goes on from its checkpoint in the next call; a finished one is not
+# run again. On MuJoCo C at the paper's scale it needs about 90 s (start, warm
+# start, two batches of 4,096 at ~23 s on an H100 host's 16 cores).
 peer() {
   local dir=runs/gpu/$1
-  if [ "$3" -gt 0 ] && [ ! -f "$dir/metrics.jsonl" ] &&
-    [ -f runs/gpu/learn/states.npz ]; then
+  if [ "$3" -gt 0 ] && ! learned "$dir" && [ -f runs/gpu/learn/states.npz ]; then
     mkdir -p "$dir"
-    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json "$dir/"
+    [ -f "$dir/states.npz" ] ||
+      cp runs/gpu/learn/states.npz runs/gpu/learn/config.json "$dir/"
     stage "$1" "$3" $MJX --backend "$2" learn --preset $P --episodes 8192 \
-      --checkpoint-every 1 --out "$dir" --json
+      --checkpoint-every 1 --out "$dir" --json $(learn_resume "$dir")
   fi
 }
 
