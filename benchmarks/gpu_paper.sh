@@ -74,7 +74,9 @@ fi
 # TIMESTEP=0.005 runs every mjx-standup command with that physics step (an
 # option, docs/PROTOCOL.md row 17: about 2x less physics, the stand-up as
 # reliable); a run keeps the step its pipe was made with.
-MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}"
+# THREADS=N: MuJoCo C's threads (--threads; default one per core), e.g. to leave
+# cores to the hybrid's JAX steps on the CPU device.
+MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}${THREADS:+ --threads $THREADS}"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
 # stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).

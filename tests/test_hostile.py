@@ -258,6 +258,7 @@ CASES = [
         ["--noise"],
     ),
     ("friction-inf", nothing, ["scripted", "--friction", "inf"], ["--friction"]),
+    ("threads-zero", nothing, ["--threads", "0", "scripted"], ["--threads"]),
     ("tau-negative", nothing, REPAIR + ["--tau", "-5"], ["--tau"]),
     ("tau-nan", nothing, REPAIR + ["--tau", "nan"], ["--tau"]),
     ("seeds-zero", nothing, ["sweep", "--out", RUN, "--seeds", "0"], ["--seeds"]),

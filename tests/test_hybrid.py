@@ -32,6 +32,42 @@ def test_make_env_hybrid_reads_the_share(monkeypatch):
     make_env("mujoco")  # the share is read only for the hybrid backend
 
 
+def test_make_env_reads_the_threads_and_results_do_not_depend_on_them(monkeypatch):
+    """--threads (MJX_STANDUP_THREADS): MuJoCo C's thread count, named in the
+    run files' device; 4 perturbed robots playing 3 scripted actions on 1 thread
+    and on 3 end bit for bit alike (each robot has its own MjData)."""
+    from mjx_standup.sim.cpu_batch import describe
+    from mjx_standup.sim.scripted import SCRIPTED
+
+    monkeypatch.delenv("MJX_STANDUP_THREADS", raising=False)
+    assert make_env("mujoco").threads is None
+    assert describe(make_env("mujoco")) == f"MuJoCo C, {os.cpu_count()} threads"
+    monkeypatch.setenv("MJX_STANDUP_THREADS", "3")
+    env = make_env("mujoco")
+    assert env.threads == 3 and describe(env) == "MuJoCo C, 3 threads"
+    assert make_env("hybrid").cpu.threads == 3
+    assert make_env("mujoco", threads=1).threads == 1  # the argument first
+    for bad in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv("MJX_STANDUP_THREADS", bad)
+        with pytest.raises(ValueError, match="threads must be a whole number"):
+            make_env("mujoco")
+    monkeypatch.delenv("MJX_STANDUP_THREADS")
+    runs = []
+    for threads in (1, 3):
+        b = make_env("mujoco", threads=threads).batch(4, friction=[0.8, 1, 1.1, 1.2])
+        qpos = b.qpos.copy()
+        qpos[:, b.spec.qpos_adr] += np.random.default_rng(7).uniform(
+            -0.03, 0.03, (4, 18)
+        )
+        b.reset(qpos)
+        outcomes = [b.step(np.full(4, a)) for a in SCRIPTED[:3]]
+        runs.append(
+            (b.qpos.copy(), b.qvel.copy(), np.array(outcomes), b.periods.copy())
+        )
+    for one, three in zip(*runs):
+        np.testing.assert_array_equal(one, three)
+
+
 def test_a_hybrid_pipe_is_the_mujoco_c_pipe(tmp_path, tiny_states):
     from mjx_standup import pipeline
 

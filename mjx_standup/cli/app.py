@@ -12,7 +12,7 @@ import os
 import sys
 
 from mjx_standup.cli import learn, monitor, sim, verify
-from mjx_standup.cli.args import Parser, UserError, share, timestep
+from mjx_standup.cli.args import Parser, UserError, count, share, timestep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +42,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("MJX_STANDUP_MJX_SHARE") or None,
         help="under --backend hybrid, the fraction of each batch on MJX (default "
         "0.5, or $MJX_STANDUP_MJX_SHARE); a run's results depend on it",
+    )
+    p.add_argument(
+        "--threads",
+        type=count(4096),
+        metavar="N",
+        default=os.environ.get("MJX_STANDUP_THREADS") or None,
+        help="MuJoCo C's threads (default one per core, or $MJX_STANDUP_THREADS); "
+        "results do not depend on it",
     )
     p.add_argument(
         "--timestep",
@@ -159,6 +167,8 @@ def main(argv=None) -> int:
             os.environ["MJX_STANDUP_TIMESTEP"] = repr(float(args.timestep))
         if args.mjx_share is not None:
             os.environ["MJX_STANDUP_MJX_SHARE"] = repr(float(args.mjx_share))
+        if args.threads is not None:
+            os.environ["MJX_STANDUP_THREADS"] = str(int(args.threads))
     except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2

@@ -320,12 +320,31 @@ def share_setting(share: float | None = None) -> float:
     return check_share(share)
 
 
+def threads_setting(threads: int | str | None = None) -> int | None:
+    """MuJoCo C's threads asked for: `threads`, else $MJX_STANDUP_THREADS (the
+    command line's --threads sets it), else None (one per core). Results do not
+    depend on it: each robot is stepped on its own `MjData`."""
+    if threads is None:
+        threads = os.environ.get("MJX_STANDUP_THREADS") or None
+        if threads is None:
+            return None
+    try:
+        n = int(threads)
+    except (TypeError, ValueError):
+        n = 0
+    if n < 1 or str(threads).strip() not in (str(n), f"+{n}"):
+        raise ValueError(
+            f"MuJoCo C's threads must be a whole number >= 1, got {threads!r}"
+        )
+    return n
+
+
 BACKENDS = ("auto", "mjx", "mujoco", "hybrid")
 
 
 def describe(env) -> str:
     """Where an environment simulates, in words (run files' `device`)."""
-    threads = f"MuJoCo C, {os.cpu_count()} threads"
+    threads = f"MuJoCo C, {getattr(env, 'threads', None) or os.cpu_count()} threads"
     if env.backend == "mujoco":
         return threads
     import jax
@@ -370,19 +389,22 @@ def make_env(
     motion_cfg=None,
     timestep=None,
     share: float | None = None,
+    threads: int | None = None,
 ):
     """`StandupEnv` (MJX), `CpuEnv` (MuJoCo C) or `HybridEnv` (both, MJX taking
     `share_setting(share)` of each batch) for a backend name (`resolve`), with
-    the physics step `timestep_setting(timestep)`."""
+    the physics step `timestep_setting(timestep)` and MuJoCo C over
+    `threads_setting(threads)` threads."""
     timestep = timestep_setting(timestep)
+    threads = threads_setting(threads)
     name = resolve(backend)
     share = share_setting(share) if name == "hybrid" else None
     if name == "mujoco":
-        return CpuEnv(model_path, motion_cfg, timestep=timestep)
+        return CpuEnv(model_path, motion_cfg, threads=threads, timestep=timestep)
     from mjx_standup.sim.env import StandupEnv
 
     mjx_env = StandupEnv(model_path, motion_cfg, timestep=timestep)
     if name == "hybrid":
-        cpu_env = CpuEnv(model_path, motion_cfg, timestep=timestep)
+        cpu_env = CpuEnv(model_path, motion_cfg, threads=threads, timestep=timestep)
         return HybridEnv(mjx_env, cpu_env, share)
     return mjx_env
