@@ -21,6 +21,8 @@
 #   bash benchmarks/gpu_paper.sh hybrid  # the paper pipe on the host's cores, then
 #                                    # learning batches on --backend hybrid and
 #                                    # the same batches on MuJoCo C alone (peer)
+#   bash benchmarks/gpu_paper.sh hybridscan # the hybrid's halves against the C
+#                                    # half's robots and threads (bench_hybrid)
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
@@ -251,6 +253,20 @@ hybrid)
   stage learn_c $((LIMIT * 30 / 100)) $MJX --backend mujoco learn --preset $P \
     --episodes ${EPISODES:-16384} --checkpoint-every 1 --out runs/gpu/learn_c --json \
     $(learn_resume runs/gpu/learn_c)
+  ;;
+hybridscan)
+  # Why the hybrid's C half does not shrink with its robots (BENCHMARKS.md,
+  # 2026-12-21): MJX fixed at 2,458 robots beside MuJoCo C on 1,229-2,048 robots
+  # over 16 and 12 threads, then the same C robots alone, one process
+  # (benchmarks/bench_hybrid.py). A carried runs/resume.tar with a pipe saves
+  # playing it.
+  [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
+    statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
+  stage hybridscan $LIMIT python3 -m benchmarks.bench_hybrid --run runs/gpu/learn \
+    --preset $P --mjx-robots ${MJX_ROBOTS:-2458} \
+    --c-robots ${C_ROBOTS:-1229,1638,2048} --threads ${SCAN_THREADS:-16,12} \
+    --out runs/gpu/hybridscan.json
+  cp runs/gpu/hybridscan.json "$OUT/" 2>/dev/null
   ;;
 verify)
   # Issue 12, item 4: one sweep iteration's check and repair at paper size
