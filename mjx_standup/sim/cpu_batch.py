@@ -329,10 +329,10 @@ def threads_setting(threads: int | str | None = None) -> int | None:
         if threads is None:
             return None
     try:
-        n = int(threads)
-    except (TypeError, ValueError):
+        n = int(str(threads).strip())  # "1.5", 1.5 and True are not counts
+    except ValueError:
         n = 0
-    if n < 1 or str(threads).strip() not in (str(n), f"+{n}"):
+    if n < 1:
         raise ValueError(
             f"MuJoCo C's threads must be a whole number >= 1, got {threads!r}"
         )
