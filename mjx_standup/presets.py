@@ -100,7 +100,9 @@ PRESETS: dict[str, Preset] = {
         name="paper",
         # Every prefix x 728 actions x 10 perturbed repetitions; 100K episodes.
         pipe=PipeConfig(),
-        learn=LearnConfig(episodes=100_000, batch=4096, max_steps=30),
+        # The warm start replays 50 scripted trajectories, as the reference's
+        # 50 recordings.
+        learn=LearnConfig(episodes=100_000, batch=4096, max_steps=30, warm_episodes=50),
         monitor=MonitorConfig(
             iterations=10, episodes=50, max_steps=30, joint_noise_deg=2.0
         ),

@@ -130,6 +130,42 @@ def test_warm_start_writes_q_only_unless_asked(sim_env, tiny_states, tmp_path):
         assert np.any(q != qlearn.Q_INIT)  # the scripted path was written to Q
 
 
+def test_the_warm_start_replays_warm_episodes_trajectories(sim_env, tiny_states):
+    """The paper preset replays 50 scripted trajectories, as the reference's 50
+    recordings; `warm_episodes` robots play the scripted sequence from the
+    initial state (0: one batch); under hybrid a set count plays on MuJoCo C
+    alone, the same transitions as the C backend's."""
+    from mjx_standup.learn import pipe
+    from mjx_standup.sim.cpu_batch import HybridEnv
+    from mjx_standup.sim.env import StandupEnv
+    from mjx_standup.sim.scripted import SCRIPTED
+
+    assert presets.get("paper").learn.warm_episodes == 50
+    assert presets.get("demo").learn.warm_episodes == 0
+    table, grid, _ = pipe.load(tiny_states)
+    cfg = loop.LearnConfig(episodes=4, batch=4, max_steps=5, counts_capacity=4096)
+    key = jax.random.PRNGKey(3)
+    q0 = qlearn.init(int(table.n))
+    for warm, robots in ((0, 4), (3, 3), (6, 6)):
+        c = dataclasses.replace(cfg, warm_episodes=warm)
+        _, (s, a, s2, valid) = loop.warm_start(sim_env, c, q0, table, grid, key)
+        a = np.asarray(a).reshape(cfg.max_steps, robots)
+        valid = np.asarray(valid).reshape(cfg.max_steps, robots)
+        assert valid[0].all()  # every robot starts at the first scripted step
+        np.testing.assert_array_equal(
+            np.where(valid, a, -1)[:, 0][valid[:, 0]], SCRIPTED[: valid[:, 0].sum()]
+        )
+    c = dataclasses.replace(cfg, warm_episodes=3)
+    hybrid = HybridEnv(StandupEnv(), sim_env, share=0.5)
+    q_h, got = loop.warm_start(hybrid, c, q0, table, grid, key)
+    q_c, want = loop.warm_start(sim_env, c, q0, table, grid, key)
+    np.testing.assert_array_equal(np.asarray(q_h), np.asarray(q_c))
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    with pytest.raises(ValueError, match="warm_episodes"):
+        dataclasses.replace(cfg, warm_episodes=-1).validate()
+
+
 # --------------------------------------------------------- mapping precedence
 
 

@@ -113,7 +113,7 @@ def _given(args) -> dict:
 
     values = {}
     for name in ("episodes", "batch", "max_steps", "seed", "checkpoint_every",
-                 "slots"):  # fmt: skip
+                 "slots", "warm_episodes"):  # fmt: skip
         v = getattr(args, name)
         if v is not None:
             values[name] = v
@@ -244,6 +244,13 @@ def add_commands(sub) -> None:
         action="store_true",
         dest="warm_counts",
         help="add the warm-start transitions to M (the reference: Q only)",
+    )
+    r.add_argument(
+        "--warm-episodes",
+        type=count(1_000_000),
+        dest="warm_episodes",
+        help="scripted trajectories the warm start replays (the reference: 50; "
+        "the paper preset 50, the others one batch)",
     )
     r.add_argument(
         "--checkpoint-every",

@@ -23,9 +23,10 @@ Episodes may start from a prefix of the scripted stand-up (docs/PROTOCOL.md): ro
 plays SCRIPTED[:i] first, with P(i) = (n − i) / (n(n+1)/2) over i = 0..n−1; as in
 the reference those steps are played but not recorded in Q or the counts
 (`record_prefix=True` records them). Before learning, Q is initialised to 10 and
-the scripted trajectories (of one batch of perturbed robots) are replayed
-`warm_passes` times with α = 1, so the scripted path is known first (`warm_start`);
-as in the reference they write Q only (`warm_counts=True` adds them to the counts).
+the scripted trajectories (of `warm_episodes` perturbed robots, or one batch) are
+replayed `warm_passes` times with α = 1, so the scripted path is known first
+(`warm_start`); as in the reference they write Q only (`warm_counts=True` adds them
+to the counts).
 
 Rewards are named terms: goal 1000, fallen/collided/far −100, every other step +1
 (the paper; the reference used −1: `step=-1`).
@@ -105,6 +106,9 @@ class LearnShape:
     max_steps: int = 30
     counts_capacity: int = 1 << 22  # rows the counts table may grow to
     warm_passes: int = 5
+    # Scripted trajectories the warm start plays (the reference recorded 50);
+    # 0: one batch of `batch` robots (the same program as learning).
+    warm_episodes: int = 0
     checkpoint_every: int = 10  # batches
     # How MJX plays a batch (`play`); neither changes a result, so a resumed run
     # may change them (EXECUTION_FIELDS): robots simulated (0: one per episode),
@@ -165,9 +169,15 @@ class LearnConfig(LearnShape, LearnParams):
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if not self.joint_noise_deg >= 0:
             raise ValueError(f"joint_noise_deg must be ≥ 0, got {self.joint_noise_deg}")
-        if self.warm_passes < 0 or self.checkpoint_every < 1 or self.slots < 0:
+        if (
+            self.warm_passes < 0
+            or self.warm_episodes < 0
+            or self.checkpoint_every < 1
+            or self.slots < 0
+        ):
             raise ValueError(
-                "warm_passes and slots must be ≥ 0 and checkpoint_every ≥ 1"
+                "warm_passes, warm_episodes and slots must be ≥ 0 and "
+                "checkpoint_every ≥ 1"
             )
         if not (0 < self.alpha <= 1 and 0 <= self.gamma < 1 and 0 <= self.epsilon <= 1):
             raise ValueError("need 0 < alpha ≤ 1, 0 ≤ gamma < 1, 0 ≤ epsilon ≤ 1")
@@ -787,13 +797,19 @@ def _replay(q, rec, gamma, passes: int):
 
 def warm_start(env, cfg: LearnConfig, q, table, grid, key):
     """Q after replaying scripted trajectories with α = 1 (the reference: recorded 50
-    times, replayed 5 times), and those transitions for the counts. Here one batch
-    of `cfg.batch` perturbed robots plays the whole scripted sequence (the same
-    compiled program as learning; the first `max_steps` steps of it), replayed
-    `warm_passes` times. Each replay runs backwards in time, so one pass carries
+    times, replayed 5 times), and those transitions for the counts. Here
+    `cfg.warm_episodes` perturbed robots (0: one batch of `cfg.batch`, the same
+    compiled program as learning) play the whole scripted sequence (its first
+    `max_steps` steps), replayed `warm_passes` times. Under `hybrid` a set
+    `warm_episodes` plays on its MuJoCo C half alone (no MJX program compiled for
+    a shape used once). Each replay runs backwards in time, so one pass carries
     the goal reward along the whole trajectory (a forward or all-at-once replay
     moves it one step per pass: 5 passes would leave the first steps of a
     14-step stand-up at their initial value)."""
+    if cfg.warm_episodes:
+        cfg = dataclasses.replace(cfg, batch=cfg.warm_episodes)
+        if getattr(env, "backend", None) == "hybrid":
+            env = env.cpu
     rec = play_batch(env, cfg, key, q, 0.0, table, grid, start_mode=2)
     q = _replay(q, rec, jnp.float32(cfg.gamma), cfg.warm_passes)
     e = rec.map(lambda x: x.reshape(-1))
