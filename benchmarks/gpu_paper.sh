@@ -289,8 +289,10 @@ sweep)
   ;;
 paper)
   # The whole paper pipeline with the physics on MuJoCo C over the host's cores
-  # and Q, the counts and verify on the GPU (C outran MJX on this host,
-  # BENCHMARKS.md), resumable across calls: each call goes on from what the last
+  # and Q, the counts and verify on the GPU (the default; at the 5 ms step on an
+  # H100 host, 2026-12-21, C learned 180 episodes/s, MJX in float32 305, and
+  # LEARN_BACKEND=hybrid MJX_SHARE=0.6 DTYPE=float32 315: BENCHMARKS.md),
+  # resumable across calls: each call goes on from what the last
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
   # the pipe, then 100K learning episodes, then the sweep. LEARN_BACKEND=hybrid
   # learns on MJX and MuJoCo C at once (--mjx-share, default 0.5: MJX_SHARE);
