@@ -47,13 +47,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out")
     args = ap.parse_args(argv)
 
-    from mjx_standup import presets, set_dtype
+    from mjx_standup import files, presets, set_dtype
     from mjx_standup.learn import loop, pipe, qlearn
     from mjx_standup.sim.cpu_batch import CpuEnv, HybridEnv
     from mjx_standup.sim.env import StandupEnv
 
     set_dtype(args.dtype)
-    meta = json.load(open(os.path.join(args.run, "config.json")))
+    meta = files.load_json(os.path.join(args.run, "config.json"))
     timestep = meta.get("timestep")
     table, grid, _ = pipe.load(os.path.join(args.run, "states.npz"))
     base = presets.get(args.preset).learn
@@ -119,10 +119,7 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
             if args.out:  # after every row: a call cut short keeps the rows so far
-                tmp = args.out + ".tmp"
-                with open(tmp, "w") as f:
-                    json.dump(dict(head, rows=rows), f, indent=1)
-                os.replace(tmp, args.out)
+                files.write_json(args.out, dict(head, rows=rows))
     return 0
 
 
