@@ -390,3 +390,64 @@ def test_counts_insert_equals_one_sort_of_everything(capacity):
         assert int(c.size) == int(size)
         assert float(c.overflow) == pytest.approx(lost)
     assert (lost > 0) == (capacity == 64)
+
+
+def test_host_mapper_gives_map_states_ids_on_lattice_ties():
+    """The MuJoCo C rollouts' k-d tree mapper against `map_states` on observations
+    made to tie: lattice points of the table's grid, one or two cells off stored
+    states, midpoints of two states, duplicated rows (more equally near rows than
+    the shortlist holds), unusable rows, NaN (unstable) and far observations, the
+    outcome overrides, and a table grown afterwards."""
+    rng = np.random.default_rng(11)
+    d = 25
+    grid = mapper.Grid(jnp.full(d, -1.0), jnp.full(d, 1.0), jnp.full(d, 40.0))
+    lattice = rng.integers(-2, 3, size=(1500, d)).astype(np.float32) * 0.05
+    equal = rng.choice(np.arange(60, 1500), 200, replace=False)
+    lattice[equal] = lattice[equal[0]]  # 200 equal rows: beyond a 16-row shortlist
+    vectors = np.asarray(grid.discretize(jnp.asarray(lattice)))
+    table = mapper.StateTable.build(
+        np.concatenate([vectors, np.zeros((4, d), np.float32)]),
+        range(1500, 1504),
+        np.full(d, 0.9, np.float32),
+        capacity=1600,
+    )
+    table = dataclasses.replace(table, ordinary=table.ordinary.at[5:60:3].set(False))
+    i = rng.integers(0, 1500, 300)
+    off = np.zeros((300, d), np.float32)
+    for _ in range(2):
+        off[np.arange(300), rng.integers(0, d, 300)] += rng.choice([-1, 1, 2], 300)
+    step = vectors[i] + 0.05 * off
+    raw = np.concatenate(
+        [
+            step,
+            (vectors[i] + step) / 2,
+            vectors[equal[:5]] + 0.01,  # the 200 equal rows
+            np.full((2, d), np.nan, np.float32),
+            np.full((2, d), -0.9, np.float32),  # far from everything
+            np.full((1, d), 0.9, np.float32),  # the goal vector
+        ]
+    ).astype(np.float32)
+    b = raw.shape[0]
+    outcome = rng.choice(
+        [task.RUNNING] * 8 + [task.FALLEN, task.COLLIDED, task.GOAL], b
+    ).astype(np.int32)
+    outcome[-5:-3] = task.UNSTABLE
+    host = mapper.HostMapper()
+    for t in (table, mapper.add_states(table, vectors[:3] + 0.05)[0]):
+        want = np.asarray(mapper.map_states(t, grid, jnp.asarray(raw), outcome))
+        got = np.asarray(host(t, grid, raw, outcome))
+        np.testing.assert_array_equal(got, want)
+        assert len(set(want.tolist())) > 150  # ids, not all one special state
+        near = slice(600, 605)  # the 200 equal rows: the lowest index
+        running = outcome[near] == task.RUNNING
+        assert running.any() and (want[near][running] == equal.min()).all()
+        np.testing.assert_array_equal(
+            np.asarray(host(t, grid, raw)),
+            np.asarray(mapper.map_states(t, grid, jnp.asarray(raw))),
+        )
+    # Fewer usable rows than the shortlist.
+    small = mapper.StateTable.build(vectors[:9], (5, 6, 7, 8), vectors[0])
+    np.testing.assert_array_equal(
+        np.asarray(host(small, grid, raw)),
+        np.asarray(mapper.map_states(small, grid, jnp.asarray(raw))),
+    )

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
 from typing import NamedTuple
 
 import jax
@@ -50,7 +51,7 @@ from jax.sharding import PartitionSpec as P
 from mjx_standup import shard
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import qlearn
-from mjx_standup.learn.mapper import INIT_STATE, StateTable, map_states
+from mjx_standup.learn.mapper import INIT_STATE, HostMapper, StateTable, map_states
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim.env import EnvParams, StandupEnv
@@ -277,12 +278,19 @@ def _choose(values, group, sid, k_act, t, epsilon, sample_mode, start, action_de
     k_t = jax.vmap(jax.random.fold_in)(k_act, jnp.broadcast_to(t, sid.shape))
     own = jnp.maximum(t - start, 0).astype(jnp.float32)
     eps = epsilon * jnp.power(action_decay, own)
-    greedy = jax.vmap(
-        lambda k, r, m, e: qlearn.epsilon_greedy(k, r[None], e, m[None])[0]
-    )(k_t, rows, allowed, eps)
-    logp = jnp.log(jnp.maximum(rows, 0.0))
-    sampled = jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
-    chosen = jnp.where(sample_mode == 1, sampled, greedy)
+
+    def greedy(_):
+        return jax.vmap(
+            lambda k, r, m, e: qlearn.epsilon_greedy(k, r[None], e, m[None])[0]
+        )(k_t, rows, allowed, eps)
+
+    def sampled(_):
+        logp = jnp.log(jnp.maximum(rows, 0.0))
+        return jax.vmap(jax.random.categorical)(k_t, logp).astype(jnp.int32)
+
+    # Only the mode's own draws are made (both from k_t, so either is the same
+    # whether or not the other is computed).
+    chosen = jax.lax.cond(sample_mode == 1, sampled, greedy, None)
     return jnp.where(t < start, scripted[jnp.minimum(t, len(SCRIPTED) - 1)], chosen)
 
 
@@ -552,10 +560,15 @@ def _c_start(keys, joint_noise, start_mode):
 _c_choose = jax.jit(_choose)
 
 
-@functools.partial(jax.jit, static_argnames=("rewards",))
+_c_ending = jax.jit(_ending, static_argnames=("rewards",))
+# The MuJoCo C rollouts' state mapping: a k-d tree on the host, the same ids as
+# `map_states` (mapper.HostMapper).
+_c_mapper = HostMapper()
+
+
 def _c_map(table, grid, obs, outcome, a, rewards):
-    sid2 = map_states(table, grid, obs, outcome)
-    code, r = _ending(a, sid2, table, rewards)
+    sid2 = _c_mapper(table, grid, obs, outcome)
+    code, r = _c_ending(a, sid2, table, rewards)
     return sid2, code, r
 
 
@@ -580,15 +593,17 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     eps, mode = jnp.asarray(epsilon, jnp.float32), jnp.int32(sample_mode)
     decay = jnp.float32(action_decay)
     start_h = np.asarray(start)
+    physics, steps = 0.0, 0
     for t in range(max_steps):
         if not alive.any():
             break
+        steps += 1
         a = _c_choose(values, group, sid, k_act, jnp.int32(t), eps, mode, start, decay)
         a_host = np.asarray(a)
+        t0 = time.perf_counter()
         sim.step(a_host, active=alive)
-        sid2, code, r = _c_map(
-            table, grid, jnp.asarray(sim.obs()), jnp.asarray(sim.outcome), a, rewards
-        )
+        physics += time.perf_counter() - t0
+        sid2, code, r = _c_map(table, grid, sim.obs(), sim.outcome, a, rewards)
         code_h = np.asarray(code)
         done = code_h != CAP
         row = Episodes(
@@ -599,6 +614,8 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
             buf[t] = x
         sid = sid2
         alive = alive & ~done
+    # Where the time went (the JAX steps and the mapping are the rest).
+    env.last_physics = dict(action_steps=steps, physics_s=physics)
     return rec.map(jnp.asarray)
 
 
@@ -622,7 +639,6 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     long each half took (seconds, until its record was ready)."""
     import concurrent.futures
     import contextlib
-    import time
 
     batch = int(np.shape(group)[0])
     k = env.mjx_split(batch)
@@ -675,8 +691,10 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
         c_s = time.perf_counter() - t0
         mjx_rec, mjx_s = mjx_future.result()
     env.last_split = dict(
-        mjx_robots=k, mujoco_robots=batch - k, mjx_s=mjx_s, mujoco_s=c_s
-    )
+        mjx_robots=k, mujoco_robots=batch - k, mjx_s=mjx_s, mujoco_s=c_s,
+        mujoco_physics_s=env.cpu.last_physics["physics_s"],
+        mujoco_action_steps=env.cpu.last_physics["action_steps"],
+    )  # fmt: skip
     return Episodes(
         *(jnp.concatenate([a, jnp.asarray(b)], axis=1) for a, b in zip(mjx_rec, c_rec))
     )

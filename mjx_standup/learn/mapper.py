@@ -152,19 +152,22 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
     return idx.astype(jnp.int32), jnp.sqrt(d2)
 
 
-@jax.jit
-def map_states(table: StateTable, grid: Grid, raw, outcome=None):
-    """State ids [B] for raw observations [B, D] and simulator outcomes [B].
+def _rescore(x, table_vectors, cand, ok):
+    """(index, squared distance) of the nearest of the candidate rows `cand` [B, k]
+    (usable where `ok`) to each x [B, D]: exactly Σ(x − y)² in the input's
+    precision; of equally near rows the lowest index wins."""
+    exact = jnp.sum((x[:, None, :] - table_vectors[cand]) ** 2, axis=2)
+    exact = jnp.where(ok, exact, jnp.inf)
+    d = jnp.min(exact, axis=1)
+    i = jnp.min(jnp.where(exact == d[:, None], cand, jnp.iinfo(jnp.int32).max), axis=1)
+    # No usable candidate, or a NaN observation: `nearest`'s answer (0, inf).
+    finite = jnp.isfinite(d)
+    return jnp.where(finite, i, 0).astype(jnp.int32), jnp.where(finite, d, jnp.inf)
 
-    The nearest stored state; `far` when it is farther than FAR_DISTANCE (or the
-    simulation went unstable); `goal` within GOAL_DISTANCE of the goal vector (or
-    when the simulator's standing test says goal: the episode ends there in the
-    simulator). With `table.far_first` (the reference) far overrides goal,
-    otherwise goal overrides far. The simulator's fallen, then collided, override
-    both."""
-    x = grid.discretize(raw)
-    usable = table.ordinary & (jnp.arange(table.vectors.shape[0]) < table.n)
-    idx, dist = nearest(table.vectors, usable, x)
+
+def _decide(table: StateTable, x, idx, dist, outcome):
+    """State ids [B] from the discretized x [B, D] and its nearest stored state
+    (idx, distance): the rules of `map_states`."""
     to_goal = jnp.sqrt(jnp.sum((x - table.goal_vector) ** 2, axis=1))
     is_far = dist > FAR_DISTANCE
     is_goal = to_goal < GOAL_DISTANCE
@@ -179,6 +182,111 @@ def map_states(table: StateTable, grid: Grid, raw, outcome=None):
         sid = jnp.where(outcome == task.COLLIDED, table.collided, sid)
         sid = jnp.where(outcome == task.FALLEN, table.fallen, sid)
     return sid.astype(jnp.int32)
+
+
+@jax.jit
+def map_states(table: StateTable, grid: Grid, raw, outcome=None):
+    """State ids [B] for raw observations [B, D] and simulator outcomes [B].
+
+    The nearest stored state; `far` when it is farther than FAR_DISTANCE (or the
+    simulation went unstable); `goal` within GOAL_DISTANCE of the goal vector (or
+    when the simulator's standing test says goal: the episode ends there in the
+    simulator). With `table.far_first` (the reference) far overrides goal,
+    otherwise goal overrides far. The simulator's fallen, then collided, override
+    both."""
+    x = grid.discretize(raw)
+    usable = table.ordinary & (jnp.arange(table.vectors.shape[0]) < table.n)
+    idx, dist = nearest(table.vectors, usable, x)
+    return _decide(table, x, idx, dist, outcome)
+
+
+@jax.jit
+def _map_candidates(table: StateTable, grid: Grid, raw, cand, ok, outcome):
+    x = grid.discretize(raw)
+    idx, d2 = _rescore(x, table.vectors, cand, ok)
+    return _decide(table, x, idx, jnp.sqrt(d2), outcome)
+
+
+class HostMapper:
+    """`map_states` for observations on the host, with a k-d tree of the usable
+    stored states (scipy.spatial.cKDTree, built once per table) in place of the
+    device's blocked distance search: the tree shortlists each observation's
+    `shortlist` nearest rows (float64 distances), which are rescored exactly as
+    `nearest` rescores its shortlist (the same jitted expression), so the ids are
+    `map_states`'s. An observation whose shortlist may not hold all its equally
+    near rows (the farthest candidate within a relative 1e-4 of the nearest) is
+    mapped by `map_states` itself. On a CPU this is ~4x faster than the blocked
+    search at 1,638 robots and 19,655 states (2-core VM); it serves the MuJoCo C
+    rollouts."""
+
+    def __init__(self, shortlist: int = 16):
+        self.shortlist = shortlist
+        self._key = None
+
+    def _tree(self, table: StateTable, grid: Grid):
+        # Keyed on the table's and grid's arrays (a grown table is a new one) and
+        # n; the arrays are held so that their ids stay theirs.
+        key = (id(table.vectors), id(table.ordinary), int(table.n), id(grid.lo))
+        if self._key != key:
+            from scipy.spatial import cKDTree
+
+            n = int(table.n)
+            vectors = np.asarray(table.vectors)
+            ordinary = np.asarray(table.ordinary)
+            rows = np.flatnonzero(ordinary & (np.arange(vectors.shape[0]) < n))
+            tree = cKDTree(vectors[rows].astype(np.float64)) if rows.size else None
+            lo, hi, cells = (
+                np.asarray(a, np.float64) for a in (grid.lo, grid.hi, grid.cells)
+            )
+            self._hold = (table.vectors, table.ordinary, grid.lo)
+            self._state = (tree, rows.astype(np.int32), lo, (hi - lo) / cells)
+            self._key = key
+        return self._state
+
+    def __call__(self, table: StateTable, grid: Grid, raw, outcome=None):
+        """State ids [B] (a device array) for raw observations [B, D] (host)."""
+        tree, rows, lo, width = self._tree(table, grid)
+        raw = np.asarray(raw)
+        b = raw.shape[0]
+        outcome = (
+            np.full(b, task.RUNNING, np.int32)
+            if outcome is None
+            else np.asarray(outcome, np.int32)
+        )
+        k = min(self.shortlist, rows.size)
+        hard = np.zeros(b, bool)
+        if k == 0:
+            cand = np.zeros((b, 1), np.int32)
+            ok = np.zeros((b, 1), bool)
+        else:
+            # The query point: the grid's lattice point in float64 (the exact
+            # one, in the model's precision, is recomputed in the rescoring).
+            x = lo + np.round((raw.astype(np.float64) - lo) / width) * width
+            bad = ~np.isfinite(x).all(axis=1)
+            x[bad] = 0.0  # an unstable robot: any candidates (it maps to far)
+            d, j = tree.query(x, k=k, workers=-1)
+            d, j = d.reshape(b, k), j.reshape(b, k)
+            cand = rows[j]
+            ok = np.ones((b, k), bool)
+            if k < rows.size:  # rows beyond the shortlist might tie with it
+                hard = ~bad & (d[:, -1] ** 2 <= d[:, 0] ** 2 * (1 + 1e-4) + 1e-12)
+        sid = _map_candidates(
+            table, grid, jnp.asarray(raw), jnp.asarray(cand), jnp.asarray(ok),
+            jnp.asarray(outcome),
+        )  # fmt: skip
+        if hard.any():
+            which = np.flatnonzero(hard)
+            # Padded to a power of two (repeating the last), so that few shapes
+            # compile.
+            size = max(8, 1 << (len(which) - 1).bit_length())
+            pick = np.concatenate([which, np.full(size - len(which), which[-1])])
+            exact = map_states(
+                table, grid, jnp.asarray(raw[pick]), jnp.asarray(outcome[pick])
+            )
+            sid = np.asarray(sid).copy()
+            sid[which] = np.asarray(exact)[: len(which)]
+            sid = jnp.asarray(sid)
+        return sid
 
 
 def add_states(table: StateTable, vectors) -> tuple[StateTable, np.ndarray]:
