@@ -23,10 +23,11 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import time
 
 import jax
+
+from benchmarks import run_header
 
 
 def _ints(text: str) -> list[int]:
@@ -59,11 +60,7 @@ def main(argv=None) -> int:
     base = presets.get(args.preset).learn
     mjx_env = StandupEnv(timestep=timestep)
     m = args.mjx_robots
-    head = dict(
-        date=time.strftime("%Y-%m-%d %H:%M"),
-        machine=f"{platform.node()} {os.cpu_count()} cpus",
-        device=str(jax.devices()[0]),
-        jax=jax.__version__,
+    head = run_header(
         dtype=args.dtype,
         timestep=timestep,
         states=int(table.n),

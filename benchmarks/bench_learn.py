@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import tempfile
 import time
 
@@ -25,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import run_header
 from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop, pipe
 from mjx_standup.sim import constants as C
@@ -64,12 +64,8 @@ def run(args, ids, env):
         repetitions=args.repetitions,
         chunk=args.chunk,
     )
-    row = dict(
-        date=time.strftime("%Y-%m-%d"),
-        machine=f"{platform.node()} {os.cpu_count()} cpus",
-        device=str(jax.devices()[0]),
+    row = run_header(
         backend=env.backend,
-        jax=jax.__version__,
         pipe=dict(prefixes=cfg.prefixes, actions=len(ids), repetitions=cfg.repetitions),
     )
     first = pipe.generate(cfg, env)

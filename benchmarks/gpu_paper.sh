@@ -255,8 +255,9 @@ hybrid)
     $(learn_resume runs/gpu/learn_c)
   ;;
 hybridscan)
-  # Why the hybrid's C half does not shrink with its robots (BENCHMARKS.md,
-  # 2026-12-21): MJX fixed at 2,458 robots beside MuJoCo C on 1,229-2,048 robots
+  # Why the hybrid's C half did not shrink with its robots (BENCHMARKS.md,
+  # 2026-12-21; answered since by the split's physics seconds, kept for a
+  # share-by-threads scan): MJX fixed at 2,458 robots beside MuJoCo C on 1,229-2,048 robots
   # over 16 and 12 threads, then the same C robots alone, one process
   # (benchmarks/bench_hybrid.py). A carried runs/resume.tar with a pipe saves
   # playing it.
@@ -289,9 +290,11 @@ sweep)
   ;;
 paper)
   # The whole paper pipeline with the physics on MuJoCo C over the host's cores
-  # and Q, the counts and verify on the GPU (the default; at the 5 ms step on an
-  # H100 host, 2026-12-21, C learned 180 episodes/s, MJX in float32 305, and
-  # LEARN_BACKEND=hybrid MJX_SHARE=0.6 DTYPE=float32 315: BENCHMARKS.md),
+  # and Q, the counts and verify on the GPU (the default), or learning on both
+  # at once: TIMESTEP=0.005 DTYPE=float32 LEARN_BACKEND=hybrid MJX_SHARE=0.5 ran
+  # it all in one call of 355 s on an H200 host (2026-12-21, evening: the pipe
+  # 34 s, learning 250 s at 429 episodes/s, the sweep 60 s; MJX alone learned
+  # 381 episodes/s there, MuJoCo C alone 250: BENCHMARKS.md),
   # resumable across calls: each call goes on from what the last
   # left in runs/gpu (a warm machine) or in a carried runs/resume.tar (a new one):
   # the pipe, then 100K learning episodes, then the sweep. LEARN_BACKEND=hybrid
