@@ -4,7 +4,9 @@ Rules of the paper's reference implementation: a raw observation is rounded to
 the nearest point of a uniform grid spanned by per-dimension bounds (50 cells per COM
 axis, 20 per quaternion component, 12 per joint angle), then mapped to the nearest
 stored state (exact Euclidean nearest neighbour: a blocked distance matmul on the
-device shortlists candidates, rescored exactly). Farther than `far_distance` (0.2)
+device shortlists candidates, rescored exactly; for observations on the host, as
+the MuJoCo C rollouts have them, a k-d tree shortlists instead, `HostMapper`, with
+the same ids). Farther than `far_distance` (0.2)
 from every stored state → far; within `goal_distance` (0.5) of the goal state's
 vector → goal. Simulator outcomes override:
 fallen first, then collided; numerical blow-up (unstable) maps to far, since such a
