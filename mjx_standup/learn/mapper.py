@@ -217,9 +217,9 @@ class HostMapper:
     `nearest` rescores its shortlist (the same jitted expression), so the ids are
     `map_states`'s. An observation whose shortlist may not hold all its equally
     near rows (the farthest candidate within a relative 1e-4 of the nearest) is
-    mapped by `map_states` itself. On a CPU this is ~4x faster than the blocked
-    search at 1,638 robots and 19,655 states (2-core VM); it serves the MuJoCo C
-    rollouts."""
+    mapped by `map_states` itself. On a CPU this is 3.5-5x faster than the
+    blocked search (256-2,048 robots, 19,655 states, 2-core VM:
+    benchmarks/bench_mapper.py); it serves the MuJoCo C rollouts."""
 
     def __init__(self, shortlist: int = 16):
         self.shortlist = shortlist
