@@ -41,7 +41,8 @@
 # issue 12's table of each number against its target in $OUT/table.md, and what a
 # later call on another machine can go on from in $OUT/resume.tar (the pipe, the
 # learning checkpoint compressed, the sweep's; benchmarks/gpu_resume.py): copy it
-# to runs/resume.tar here and carry that path (never runs/gpu itself, which would
+# to runs/resume.tar here and carry that path (with $OUT/jax_cache.tar, JAX's
+# compilation cache, as runs/jax_cache.tar; never runs/gpu itself, which would
 # replace a warm machine's newer state); it is unpacked at the start without
 # overwriting anything. The run directory runs/gpu stays on a warm machine.
 set -u
@@ -57,6 +58,11 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # same warm machine (learn, then sweep) reuses the programs the first compiled.
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/runs/gpu/jax_cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-1}
+# Without XLA's own caches in it: their directories (inside the cache's) enter
+# the compile options and so every key, and a cache carried to another checkout
+# or machine would then never hit (seen on the VM: the same program, two
+# directories, two keys; with `none`, one).
+export JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES=${JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES:-none}
 # The device has JAX but not MuJoCo: carry .whl_sim with the Python 3.12 wheels of
 # mujoco, mujoco-mjx and trimesh (MJX imports it), fetched here by
 #   pip download --no-deps --only-binary=:all: --python-version 3.12 \
@@ -143,12 +149,29 @@ pack() {
   # What a call on another machine can go on from (≤ 15 MiB; what does not fit
   # is named in the log). Copy it to runs/resume.tar here and carry that.
   python3 -m benchmarks.gpu_resume pack runs/gpu "$OUT/resume.tar" 2>>"$OUT/log.txt"
+  # JAX's compilation cache (the MJX learning program alone takes 55-80 s to
+  # compile on a fresh GPU host), for the next machine of the same GPU kind:
+  # copy it to runs/jax_cache.tar here and carry that too. Its entries are keyed
+  # by the program, the compile options, JAX's version and the device kind; a
+  # program whose key is not there compiles anew, so carrying it changes no
+  # result.
+  if [ -d runs/gpu/jax_cache ] &&
+    [ "$(du -sb runs/gpu/jax_cache | cut -f1)" -lt 15000000 ]; then
+    tar -cf "$OUT/jax_cache.tar" -C runs/gpu jax_cache
+  else
+    log "jax_cache not packed (missing or over 15 MB)"
+  fi
 }
 trap pack EXIT
 # A fresh machine goes on from the carried state of an earlier call.
 if [ -f runs/resume.tar ]; then
   python3 -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu 2>&1 |
     tee -a "$OUT/log.txt"
+fi
+# ... and a carried compilation cache (never over the machine's own entries).
+if [ -f runs/jax_cache.tar ]; then
+  tar -xf runs/jax_cache.tar -C runs/gpu --skip-old-files &&
+    log "jax_cache: $(ls runs/gpu/jax_cache | wc -l) entries after runs/jax_cache.tar"
 fi
 
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$OUT/log.txt"
