@@ -98,6 +98,19 @@ class StateTable:
         )
 
 
+def _rescore(x, table_vectors, cand, ok):
+    """(index, squared distance) of the nearest of the candidate rows `cand` [B, k]
+    (usable where `ok`) to each x [B, D]: exactly Σ(x − y)² in the input's
+    precision; of equally near rows the lowest index wins."""
+    exact = jnp.sum((x[:, None, :] - table_vectors[cand]) ** 2, axis=2)
+    exact = jnp.where(ok, exact, jnp.inf)
+    d = jnp.min(exact, axis=1)
+    i = jnp.min(jnp.where(exact == d[:, None], cand, jnp.iinfo(jnp.int32).max), axis=1)
+    # No usable candidate, or a NaN observation: (0, inf), no row found.
+    finite = jnp.isfinite(d)
+    return jnp.where(finite, i, 0).astype(jnp.int32), jnp.where(finite, d, jnp.inf)
+
+
 def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
     """(index, distance) of the nearest usable row for each x [B, D].
 
@@ -132,12 +145,9 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
         # float64 (55 ms against 1.5 ms for 64 x 4,831), and the candidates are
         # rescored in the input's precision below.
         _, cand = jax.lax.top_k(-d2.astype(jnp.float32), k)  # [B, k]
-        exact = jnp.sum((x[:, None, :] - yb[cand]) ** 2, axis=2)
-        exact = jnp.where(okb[cand], exact, jnp.inf)
         # Among equally near rows the lowest index (here and, by the strict
         # comparison, across blocks), whatever order the shortlist came in.
-        d = jnp.min(exact, axis=1)
-        i = jnp.min(jnp.where(exact == d[:, None], cand, block), axis=1)
+        i, d = _rescore(x, yb, cand, okb[cand])
         better = d < best_d
         return (
             jnp.where(better, d, best_d),
@@ -152,19 +162,6 @@ def nearest(table_vectors, usable, x, block: int = 4096, shortlist: int = 16):
     )
     (d2, idx, _), _ = jax.lax.scan(scan, init, (y, ok))
     return idx.astype(jnp.int32), jnp.sqrt(d2)
-
-
-def _rescore(x, table_vectors, cand, ok):
-    """(index, squared distance) of the nearest of the candidate rows `cand` [B, k]
-    (usable where `ok`) to each x [B, D]: exactly Σ(x − y)² in the input's
-    precision; of equally near rows the lowest index wins."""
-    exact = jnp.sum((x[:, None, :] - table_vectors[cand]) ** 2, axis=2)
-    exact = jnp.where(ok, exact, jnp.inf)
-    d = jnp.min(exact, axis=1)
-    i = jnp.min(jnp.where(exact == d[:, None], cand, jnp.iinfo(jnp.int32).max), axis=1)
-    # No usable candidate, or a NaN observation: `nearest`'s answer (0, inf).
-    finite = jnp.isfinite(d)
-    return jnp.where(finite, i, 0).astype(jnp.int32), jnp.where(finite, d, jnp.inf)
 
 
 def _decide(table: StateTable, x, idx, dist, outcome):
@@ -213,8 +210,8 @@ class HostMapper:
     """`map_states` for observations on the host, with a k-d tree of the usable
     stored states (scipy.spatial.cKDTree, built once per table) in place of the
     device's blocked distance search: the tree shortlists each observation's
-    `shortlist` nearest rows (float64 distances), which are rescored exactly as
-    `nearest` rescores its shortlist (the same jitted expression), so the ids are
+    `shortlist` nearest rows (float64 distances), which are rescored by
+    `_rescore`, as `nearest` rescores its shortlist, so the ids are
     `map_states`'s. An observation whose shortlist may not hold all its equally
     near rows (the farthest candidate within a relative 1e-4 of the nearest) is
     mapped by `map_states` itself. On a CPU this is 3.5-5x faster than the
