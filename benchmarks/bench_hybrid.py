@@ -7,8 +7,9 @@ number of robots (`--mjx-robots`, one compile) while MuJoCo C plays each of
 (`learn.loop.play_batch` on a `HybridEnv`), `--repeat` batches each; then the same
 C robots alone (share 0: no MJX beside them, the C half's JAX steps on the
 default device) as the peer. Each new shape's first batch (its programs'
-compiles) is played once untimed. Q is the warm start's (`learn.loop.warm_start`: one
-batch of the scripted stand-up, which also compiles), ε the preset's initial one.
+compiles) is played once untimed. Q is the warm start's (`learn.loop.warm_start`,
+the preset's: 50 scripted trajectories on MuJoCo C for the paper's), ε the preset's
+initial one.
 Each row: both halves' seconds (`split`), the batch's, and the C half's
 milliseconds a robot. One JSON line per row on stdout, all rows so far in `--out`
 (rewritten after each).

@@ -280,8 +280,9 @@ hybrid)
 hybridscan)
   # Why the hybrid's C half did not shrink with its robots (BENCHMARKS.md,
   # 2026-12-21; answered since by the split's physics seconds, kept for a
-  # share-by-threads scan): MJX fixed at 2,458 robots beside MuJoCo C on 1,229-2,048 robots
-  # over 16 and 12 threads, then the same C robots alone, one process
+  # share-by-threads scan): MJX fixed at 2,458 robots beside MuJoCo C on
+  # 1,229-2,048 robots over 16 and 12 threads, then the same C robots alone, one
+  # process
   # (benchmarks/bench_hybrid.py). A carried runs/resume.tar with a pipe saves
   # playing it.
   [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
