@@ -189,6 +189,22 @@ def test_repair_writes_a_policy_csv_that_reads_back(tmp_path):
     assert json.loads(again.stdout)["before"] == pytest.approx(res["after"], abs=1e-8)
 
 
+def test_repair_optimal_says_how_far_above_the_optimum_delta_stopped():
+    """The δ schedule on pipe300 stops at 0.0014285; some policy reaches 0 (total
+    repair gets to 2.5e-6): the line says by how much, and why."""
+    mdp, lab = (os.path.join(EXAMPLES, f) for f in ("pipe300_mdp.tra", "pipe300.lab"))
+    policy = os.path.join(EXAMPLES, "pipe300_policy.csv")
+    proc = cli("repair", mdp, lab, "--policy", policy, "--optimal")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "0.362477 -> 0.0014285 after 161 sweeps" in lines[0]
+    assert lines[1] == (
+        "best any policy can do on this model: P(fail) = 0; "
+        "the repaired σ is 0.00143 above it"
+    )
+    assert "--mode total moves the rest too" in lines[2]
+
+
 def test_compile_cache_goes_to_the_user_cache_unless_told(monkeypatch, tmp_path):
     import jax
 

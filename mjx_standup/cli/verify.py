@@ -191,8 +191,10 @@ def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
         trace=res.trace.tolist(),
         seconds=res.seconds,
     )
-    if optimal:
-        out["optimal_failure"] = optimal_bound(model, unsafe=unsafe).failure
+    best = optimal_bound(model, unsafe=unsafe) if optimal else None
+    if best is not None:
+        out["optimal_failure"] = best.failure
+        out["optimal_error"] = best.bound
     if written:
         out["policy"] = written
     if args.json:
@@ -205,8 +207,14 @@ def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
         f"after {res.sweeps} sweeps ({res.reason}; λ = {args.bound:g} "
         f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
     )
-    if "optimal_failure" in out:
-        print(optimal_line(out["optimal_failure"]))
+    if best is not None:
+        line = optimal_line(best.failure, res.after, best.bound)
+        print(line)
+        if line.endswith("above it") and getattr(args, "mode", "") == "delta":
+            print(
+                "(the δ shift moves mass only from actions with σ > δ; "
+                "--mode total moves the rest too)"
+            )
     if written:
         print(f"repaired policy written to {written}")
     return 0
