@@ -164,9 +164,11 @@ pack() {
 }
 trap pack EXIT
 # A fresh machine goes on from the carried state of an earlier call.
+# RESUME=pipe restores only its pipes, so that learning starts anew on a carried
+# pipe (to time a first batch with a carried compilation cache, say).
 if [ -f runs/resume.tar ]; then
-  python3 -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu 2>&1 |
-    tee -a "$OUT/log.txt"
+  python3 -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu \
+    $([ "${RESUME:-}" = pipe ] && echo --pipe-only) 2>&1 | tee -a "$OUT/log.txt"
 fi
 # ... and a carried compilation cache (never over the machine's own entries).
 if [ -f runs/jax_cache.tar ]; then

@@ -20,6 +20,7 @@ them at every checkpoint (a sweep reads those two).
 
     python -m benchmarks.gpu_resume pack runs/gpu "$OUT/resume.tar"
     python -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu
+    python -m benchmarks.gpu_resume unpack runs/resume.tar runs/gpu --pipe-only
 """
 
 from __future__ import annotations
@@ -121,8 +122,12 @@ def _learning_files(run: str) -> bool:
     return True
 
 
-def unpack(tar_path: str, runs: str) -> tuple[list[str], list[str]]:
-    """(names restored, run directories whose q.npy / counts.npz were rewritten)."""
+def unpack(
+    tar_path: str, runs: str, pipe_only: bool = False
+) -> tuple[list[str], list[str]]:
+    """(names restored, run directories whose q.npy / counts.npz were rewritten).
+    `pipe_only`: only each run directory's pipe files, so that learning starts
+    anew on the carried pipe (e.g. to time a first batch's compile)."""
     from mjx_standup import files
 
     restored, rebuilt = [], []
@@ -131,6 +136,8 @@ def unpack(tar_path: str, runs: str) -> tuple[list[str], list[str]]:
             parts = m.name.split("/")
             if not m.isfile() or m.name.startswith("/") or ".." in parts:
                 raise SystemExit(f"gpu_resume: error: {tar_path}: bad member {m.name}")
+            if pipe_only and (len(parts) != 2 or parts[1] not in PIPE):
+                continue
             dst = os.path.join(runs, m.name)
             if os.path.exists(dst):
                 continue
@@ -156,6 +163,8 @@ def main(argv=None) -> int:
     u = sub.add_parser("unpack")
     u.add_argument("tar")
     u.add_argument("runs")
+    u.add_argument("--pipe-only", action="store_true", dest="pipe_only",
+                   help="restore only the pipes (states, config)")  # fmt: skip
     args = ap.parse_args(argv)
     if args.cmd == "pack":
         if not os.path.isdir(args.runs):
@@ -170,7 +179,7 @@ def main(argv=None) -> int:
     if not os.path.isfile(args.tar) or not tarfile.is_tarfile(args.tar):
         print(f"gpu_resume: error: {args.tar} is not a tar file", file=sys.stderr)
         return 2
-    restored, rebuilt = unpack(args.tar, args.runs)
+    restored, rebuilt = unpack(args.tar, args.runs, args.pipe_only)
     print(f"restored {len(restored)} files into {args.runs}"
           + (f"; q.npy and counts.npz rebuilt in {', '.join(rebuilt)}" if rebuilt
              else ""), file=sys.stderr)  # fmt: skip

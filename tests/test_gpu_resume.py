@@ -95,6 +95,22 @@ def test_unpack_never_overwrites_and_the_limit_drops_the_least_needed(
     assert len(lines) == 2 and all("gpu_resume: error:" in ln for ln in lines)
 
 
+def test_unpack_pipe_only_restores_the_pipes_and_nothing_of_learning(runs, tmp_path):
+    root, _ = runs
+    tar = str(tmp_path / "resume.tar")
+    R.pack(str(root), tar)
+    fresh = tmp_path / "fresh"
+    assert R.main(["unpack", tar, str(fresh), "--pipe-only"]) == 0
+    restored = sorted(
+        str(p.relative_to(fresh)) for p in fresh.rglob("*") if p.is_file()
+    )
+    assert restored == ["learn/config.json", "learn/states.npz"]
+    a = files.load_npz(root / "learn" / "states.npz")
+    np.testing.assert_array_equal(
+        a["vectors"], files.load_npz(fresh / "learn" / "states.npz")["vectors"]
+    )
+
+
 def test_no_group_is_started_after_the_time_budget(runs, tmp_path):
     root, _ = runs
     tar = str(tmp_path / "resume.tar")
