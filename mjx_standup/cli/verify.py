@@ -210,7 +210,7 @@ def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
     if best is not None:
         line = optimal_line(best.failure, res.after, best.bound)
         print(line)
-        if line.endswith("above it") and getattr(args, "mode", "") == "delta":
+        if line.endswith("above it") and args.mode == "delta":
             print(
                 "(the δ shift moves mass only from actions with σ > δ; "
                 "--mode total moves the rest too)"
