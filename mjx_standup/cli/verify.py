@@ -171,10 +171,15 @@ def optimal_line(failure: float, after=None, bound: float = 0.0, tol=1e-6) -> st
     line = f"best any policy can do on this model: P(fail) = {failure:.6g}"
     if after is None:
         return line
-    gap = after - failure
-    if gap <= bound + tol:
+    if not above_optimum(failure, after, bound, tol):
         return f"{line}; the repaired σ is at it (within {tol:g})"
-    return f"{line}; the repaired σ is {gap:.3g} above it"
+    return f"{line}; the repaired σ is {after - failure:.3g} above it"
+
+
+def above_optimum(failure: float, after: float, bound: float = 0.0, tol=1e-6) -> bool:
+    """Whether the repaired σ's P(F unsafe) `after` lies above the least failure
+    probability `failure` by more than its evaluation error `bound` and `tol`."""
+    return after - failure > bound + tol
 
 
 def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
@@ -208,9 +213,8 @@ def _report(args, model, res, unsafe, extra, header, written, optimal) -> int:
         f"{'reached' if res.bound_reached else 'not reached'}), {res.seconds:.3f} s"
     )
     if best is not None:
-        line = optimal_line(best.failure, res.after, best.bound)
-        print(line)
-        if line.endswith("above it") and args.mode == "delta":
+        print(optimal_line(best.failure, res.after, best.bound))
+        if args.mode == "delta" and above_optimum(best.failure, res.after, best.bound):
             print(
                 "(the δ shift moves mass only from actions with σ > δ; "
                 "--mode total moves the rest too)"
