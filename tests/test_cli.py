@@ -64,6 +64,24 @@ def test_check_names_a_missing_file():
     assert_one_line_error(cli("check", "no/such.tra", "no/such.lab"), "no/such.tra")
 
 
+@pytest.mark.parametrize("good", [True, False], ids=["answer", "missing-file"])
+def test_a_one_shot_check_never_imports_jax(good):
+    """`check` runs on the host: neither its answer nor its one-line error loads
+    JAX or the simulator (the error classes are only compared where loaded)."""
+    tra, lab = (os.path.join(EXAMPLES, f"pipe300.{e}") for e in ("tra", "lab"))
+    files = [tra, lab] if good else ["no/such.tra", "no/such.lab"]
+    code = (
+        "import sys; from mjx_standup.cli.app import main; "
+        f"rc = main(['check', *{files!r}]); "
+        "print(rc, sorted(m for m in ('jax', 'mujoco') if m in sys.modules))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT
+    )
+    assert proc.stdout.strip().splitlines()[-1] == ("0 []" if good else "2 []")
+    assert good or "no/such.tra" in proc.stderr
+
+
 def test_scripted_stands_up_alone_in_mjx_in_float32():
     """One robot on MJX in float32 (the suite's other MJX runs are float64)."""
     proc = cli("--dtype", "float32", "scripted", "--backend", "mjx", "--json")

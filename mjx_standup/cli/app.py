@@ -129,26 +129,27 @@ def _compile_cache() -> None:
     )
 
 
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """The library's errors that a user's input can cause: one line each."""
-    from mjx_standup.files import RunFileError
-    from mjx_standup.learn.run import RunError
-    from mjx_standup.monitor.config import MonitorError
-    from mjx_standup.pipeline import PipelineError
-    from mjx_standup.sim.faults import FaultError
-    from mjx_standup.sim.playback import RenderError
-    from mjx_standup.verify.explicit import ModelFileError
+# The library's errors that a user's input can cause (one line each), by module.
+USER_ERRORS = (
+    ("mjx_standup.files", "RunFileError"),
+    ("mjx_standup.learn.run", "RunError"),
+    ("mjx_standup.monitor.config", "MonitorError"),
+    ("mjx_standup.pipeline", "PipelineError"),
+    ("mjx_standup.sim.faults", "FaultError"),
+    ("mjx_standup.sim.playback", "RenderError"),
+    ("mjx_standup.verify.explicit", "ModelFileError"),
+)
 
-    return (
-        UserError,
-        ModelFileError,
-        PipelineError,
-        MonitorError,
-        RunError,
-        RunFileError,
-        FaultError,
-        RenderError,
-    )
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """UserError and those of USER_ERRORS whose modules are loaded: an error of a
+    module that was never imported cannot have been raised, and importing one
+    only to compare would load JAX and the simulator (3 s for a `check` of a
+    missing file)."""
+    found = [
+        getattr(sys.modules[m], name) for m, name in USER_ERRORS if m in sys.modules
+    ]
+    return (UserError, *found)
 
 
 def main(argv=None) -> int:
@@ -180,8 +181,6 @@ def main(argv=None) -> int:
         print(f"mjx-standup: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except Exception as e:
-        # The error classes are imported only now: importing them loads the
-        # simulator, and `scripted --render` picks the GL platform before that.
         if not isinstance(e, _user_errors()):
             raise
         print(f"mjx-standup: error: {e}", file=sys.stderr)
