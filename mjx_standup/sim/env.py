@@ -180,11 +180,22 @@ class StandupEnv:
     # ------------------------------------------------------------------ api
     @full_precision  # see sim/robots.py
     def reset(self, key: jax.Array, params: EnvParams) -> EnvState:
+        """The robot lying at its start pose (joint noise from `key`), at rest.
+
+        Only the positions are computed (kinematics and centres of mass: what
+        the observation and the first stationarity test read). The rest of what
+        `mjx.forward` would fill (contacts, constraints, forces) no physics step
+        reads: each `mjx.step` computes it anew from qpos, qvel, ctrl and the
+        warm start, which a forward leaves as they are. So the trajectories are
+        those of a full forward at reset, bit for bit, while every program that
+        starts episodes (the streamed ones twice) holds one copy of the
+        collision and constraint pipeline fewer to compile and run."""
         noise, k_state = initial_noise(key, params.joint_noise)
         qpos = jnp.asarray(self.mj_model.qpos0, self._data0.qpos.dtype)
         qpos = qpos.at[self._qpos_adr].add(noise.astype(qpos.dtype))
         d = self._data0.replace(qpos=qpos)
-        d = mjx.forward(self._model(params), d)
+        model = self._model(params)
+        d = mjx.com_pos(model, mjx.kinematics(model, d))
         return EnvState(
             data=d,
             obs=self._obs(d, params.fault),
