@@ -94,3 +94,32 @@ def test_action_ids_round_trip_and_match_the_paper():
         decode(729)
     with pytest.raises(ValueError, match="-1, 0 or 1"):
         encode((2, 0, 0, 0, 0, 0))
+
+
+def test_a_step_needs_only_the_positions_of_a_reset(model):
+    """Why `StandupEnv.reset` computes kinematics and centres of mass only: a
+    forward changes none of a step's inputs, and steps from a kinematics-only
+    start and from a full forward give the same trajectory, bit for bit (here on
+    the MuJoCo C twin, whose pipeline MJX mirrors): a noisy start pose dropped
+    onto the floor with the servos driven."""
+    rng = np.random.default_rng(3)
+    full, lean = mujoco.MjData(model), mujoco.MjData(model)
+    full.qpos[7:] += rng.uniform(-0.05, 0.05, 18)
+    lean.qpos[:] = full.qpos
+    inputs = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
+    before = {k: np.copy(getattr(full, k)) for k in inputs}
+    mujoco.mj_forward(model, full)
+    for k in inputs:
+        np.testing.assert_array_equal(getattr(full, k), before[k], err_msg=k)
+    mujoco.mj_kinematics(model, lean)
+    mujoco.mj_comPos(model, lean)
+    np.testing.assert_array_equal(lean.subtree_com, full.subtree_com)
+    np.testing.assert_array_equal(lean.xpos, full.xpos)
+    target = full.qpos[7:] + 0.3
+    for _ in range(200):
+        for d in (full, lean):
+            d.ctrl[:] = target
+            mujoco.mj_step(model, d)
+    assert full.ncon > 0  # on the floor by now: contacts and constraints
+    for k in ("qpos", "qvel", "qacc_warmstart"):
+        np.testing.assert_array_equal(getattr(lean, k), getattr(full, k), err_msg=k)
