@@ -82,6 +82,19 @@ def test_a_one_shot_check_never_imports_jax(good):
     assert good or "no/such.tra" in proc.stderr
 
 
+def test_user_errors_are_named_by_the_modules_that_define_them():
+    """The one-line rule finds an error class only where its module is loaded,
+    so each must be listed under the module that defines it (a re-export's
+    module may be absent while the error's own is loaded)."""
+    import importlib
+
+    from mjx_standup.cli.app import USER_ERRORS
+
+    for module, name in USER_ERRORS:
+        cls = getattr(importlib.import_module(module), name)
+        assert cls.__module__ == module and issubclass(cls, Exception), name
+
+
 def test_scripted_stands_up_alone_in_mjx_in_float32():
     """One robot on MJX in float32 (the suite's other MJX runs are float64)."""
     proc = cli("--dtype", "float32", "scripted", "--backend", "mjx", "--json")
