@@ -29,6 +29,8 @@
 #   bash benchmarks/gpu_paper.sh timestep # the paper pipe and a learning batch
 #                                    # at 5 ms and 2 ms physics steps (MuJoCo C),
 #                                    # the stand-up on 1,024 robots at both
+#   bash benchmarks/gpu_paper.sh repro   # one seed twice: the same run? and the
+#                                    # hybrid's MJX half with --slots
 #   bash benchmarks/gpu_paper.sh standup # the stand-up on 1,024 robots (MJX in both
 #                                    # floats, MuJoCo C on the cores) and the
 #                                    # sequence search on the host's cores
@@ -179,6 +181,22 @@ fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$OUT/log.txt"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
 'mujoco', mujoco.__version__)" >>"$OUT/log.txt" 2>&1
+
+# variant DIR SECONDS EPISODES PREFIX [ARG...]: a learning run of EPISODES on the
+# pipe of runs/gpu/learn, in runs/gpu/DIR, on LEARN_BACKEND (default hybrid),
+# its command after PREFIX (e.g. "env XLA_FLAGS=..."; "" for none) and with
+# ARGs after `learn`; a finished one is not run again.
+variant() {
+  local dir=runs/gpu/$1 secs=$2 episodes=$3 pre=$4
+  shift 4
+  learned "$dir" && return
+  mkdir -p "$dir"
+  [ -f "$dir/states.npz" ] ||
+    cp runs/gpu/learn/states.npz runs/gpu/learn/config.json "$dir/"
+  # shellcheck disable=SC2086
+  stage "${dir#runs/gpu/}" "$secs" $pre $MJX --backend "${LEARN_BACKEND:-hybrid}" \
+    learn --preset $P --episodes "$episodes" --out "$dir" --json "$@"
+}
 
 case ${1:-learn} in
 learn)
@@ -342,6 +360,32 @@ paper)
   learned runs/gpu/learn && stage sweep 600 $MJX --backend mujoco sweep \
     --preset $P --run runs/gpu/learn --out runs/gpu/sweep \
     $(sweep_resume runs/gpu/sweep)
+  ;;
+repro)
+  # Whether one seed gives one learning run on this machine, and what --slots
+  # buys the MJX half of a hybrid batch (issue 12): on the pipe of
+  # runs/gpu/learn (made here, or carried with RESUME=pipe), REPRO_EPISODES
+  # (8,192) episodes twice (rep_a, rep_b), SLOTS_EPISODES (24,576) with the MJX
+  # robots one an episode (slots_0) and streamed through SLOTS (1,024) robots,
+  # then REPRO_EPISODES twice more under XLA's deterministic GPU ops (det_a,
+  # det_b); $OUT/same_run.jsonl compares each pair bit for bit
+  # (benchmarks/same_run.py). About 500 s on an H100 host with the carried
+  # compilation cache of a paper call.
+  [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
+    statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
+  E=${REPRO_EPISODES:-8192}
+  variant rep_a 120 "$E" ""
+  variant rep_b 120 "$E" ""
+  variant slots_0 150 "${SLOTS_EPISODES:-24576}" ""
+  variant "slots_${SLOTS:-1024}" 200 "${SLOTS_EPISODES:-24576}" "" --slots "${SLOTS:-1024}"
+  DET="env XLA_FLAGS=--xla_gpu_deterministic_ops=true"
+  variant det_a 150 "$E" "$DET"
+  variant det_b 100 "$E" "$DET"
+  for pair in "rep_a rep_b" "det_a det_b"; do
+    set -- $pair
+    python3 -m benchmarks.same_run "runs/gpu/$1" "runs/gpu/$2" 2>&1 |
+      tee -a "$OUT/log.txt" >>"$OUT/same_run.jsonl"
+  done
   ;;
 short)
   # Shares of LIMIT: pipe 30 %, learn 24 %, sweep 33 %, reliability 13 %.
