@@ -86,7 +86,9 @@ fi
 # reliable); a run keeps the step its pipe was made with.
 # THREADS=N: MuJoCo C's threads (--threads; default one per core), e.g. to leave
 # cores to the hybrid's JAX steps on the CPU device.
-MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}${THREADS:+ --threads $THREADS}"
+# DETERMINISTIC=1: every command with --deterministic (XLA's deterministic GPU
+# ops: one seed, one run, bit for bit; MJX about 1.5x slower).
+MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}${THREADS:+ --threads $THREADS}${DETERMINISTIC:+ --deterministic}"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
 # stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).

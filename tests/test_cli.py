@@ -95,6 +95,45 @@ def test_user_errors_are_named_by_the_modules_that_define_them():
         assert cls.__module__ == module and issubclass(cls, Exception), name
 
 
+def test_deterministic_adds_xlas_flag_once_and_keeps_the_others():
+    from mjx_standup.cli.app import DETERMINISTIC_FLAG, build_parser, deterministic_xla
+
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    deterministic_xla(env)
+    deterministic_xla(env)
+    assert env["XLA_FLAGS"].split() == [
+        "--xla_force_host_platform_device_count=2",
+        DETERMINISTIC_FLAG,
+    ]
+    empty: dict = {}
+    deterministic_xla(empty)
+    assert empty == {"XLA_FLAGS": DETERMINISTIC_FLAG}
+    args = build_parser().parse_args(["--deterministic", "check", "m.drn"])
+    assert (
+        args.deterministic
+        and not build_parser().parse_args(["check", "m.drn"]).deterministic
+    )
+    # The flag is one this XLA knows (an unknown one aborts the process), and
+    # the flags already set still hold: two host devices.
+    code = (
+        "from mjx_standup.cli.app import deterministic_xla; deterministic_xla(); "
+        "import os, jax; print(jax.device_count(), os.environ['XLA_FLAGS'])"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == [
+        "2",
+        "--xla_force_host_platform_device_count=2",
+        DETERMINISTIC_FLAG,
+    ]
+
+
 def test_scripted_stands_up_alone_in_mjx_in_float32():
     """One robot on MJX in float32 (the suite's other MJX runs are float64)."""
     proc = cli("--dtype", "float32", "scripted", "--backend", "mjx", "--json")

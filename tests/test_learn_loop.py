@@ -62,6 +62,7 @@ def test_run_files_and_the_q_counts_invariant(learned_run, learn_cfg, sim_env):
         assert np.all(q[nxt].max(axis=1) == Q_INIT)
     config = json.load(open(os.path.join(learned_run, "config.json")))
     assert config["learn"]["seed"] == 0 and config["learn"]["batch"] == 4
+    assert config["learn_xla_flags"] == os.environ.get("XLA_FLAGS", "")
 
 
 def test_resume_after_interruption_equals_an_uninterrupted_run(

@@ -248,6 +248,7 @@ def test_figures_and_summary_from_the_files(monitored):
     assert [s["fault"] for s in summary] == ["none", "action:top1"]
     assert all(s["verdict"] in catalogue.VERDICTS for s in summary)
     meta = json.load(open(os.path.join(out, "config.json")))
+    assert meta["xla_flags"] == os.environ.get("XLA_FLAGS", "")
     for s, sc in zip(summary, SCENARIOS, strict=True):
         # The physical reference: the scripted stand-up reaches the goal unless
         # a faulty action is scripted, where it collides at its first use.

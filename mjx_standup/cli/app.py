@@ -62,6 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(docs/PROTOCOL.md)",
     )
     p.add_argument(
+        "--deterministic",
+        action="store_true",
+        default=os.environ.get("MJX_STANDUP_DETERMINISTIC", "") not in ("", "0"),
+        help="on a GPU, XLA's deterministic ops: one seed gives one run bit for bit "
+        "(MJX about 1.5x slower; default off, or $MJX_STANDUP_DETERMINISTIC=1); on "
+        "a CPU every run already is",
+    )
+    p.add_argument(
         "--devices",
         type=int,
         metavar="N",
@@ -112,6 +120,19 @@ def _devices(args) -> None:
         shard.devices()  # checks $MJX_STANDUP_DEVICES
 
 
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_xla(environ=os.environ) -> None:
+    """Add XLA's deterministic GPU ops to $XLA_FLAGS (kept flags, once): read when
+    JAX starts its backends, so it must come before any computation. Without it
+    a GPU sums scatter-adds in no fixed order, and two runs of one seed part in
+    their first batch (BENCHMARKS.md)."""
+    flags = environ.get("XLA_FLAGS", "").split()
+    if DETERMINISTIC_FLAG not in flags:
+        environ["XLA_FLAGS"] = " ".join([*flags, DETERMINISTIC_FLAG])
+
+
 def _compile_cache() -> None:
     """JAX's persistent compilation cache under the user's cache directory, so a
     second run skips MJX's minutes of compiling: $JAX_COMPILATION_CACHE_DIR if
@@ -156,6 +177,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if args.deterministic:
+            deterministic_xla()
         if args.command != "check":  # a one-shot check runs on the host, no JAX
             from mjx_standup import set_dtype
 

@@ -271,6 +271,8 @@ def learn(
             **({"learn_mjx_share": env.share} if env.backend == "hybrid" else {}),
             learn_motion=env.motion.to_dict(),
             learn_timestep=getattr(env, "timestep", None),
+            # XLA's flags, e.g. --deterministic's (a GPU run's reproducibility).
+            learn_xla_flags=os.environ.get("XLA_FLAGS", ""),
         )
         files.write_text(cfg_path, json.dumps(meta, indent=1))
         q = qlearn.init(int(table.n))

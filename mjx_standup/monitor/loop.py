@@ -226,6 +226,7 @@ class _Monitor:
         meta = dict(
             self.meta,
             versions=store.versions(),
+            xla_flags=os.environ.get("XLA_FLAGS", ""),  # e.g. --deterministic's
             device=self.env_device(),
             backend=self.env.backend,
             **({"mjx_share": self.env.share} if self.env.backend == "hybrid" else {}),
