@@ -108,6 +108,13 @@ def test_deterministic_adds_xlas_flag_once_and_keeps_the_others():
     empty: dict = {}
     deterministic_xla(empty)
     assert empty == {"XLA_FLAGS": DETERMINISTIC_FLAG}
+    import jax
+
+    jax.devices()  # this process's backends have started: too late for the flag
+    before = os.environ.get("XLA_FLAGS")
+    with pytest.raises(RuntimeError, match="before JAX starts"):
+        deterministic_xla()
+    assert os.environ.get("XLA_FLAGS") == before
     args = build_parser().parse_args(["--deterministic", "check", "m.drn"])
     assert (
         args.deterministic

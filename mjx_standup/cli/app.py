@@ -127,7 +127,17 @@ def deterministic_xla(environ=os.environ) -> None:
     """Add XLA's deterministic GPU ops to $XLA_FLAGS (kept flags, once): read when
     JAX starts its backends, so it must come before any computation. Without it
     a GPU sums scatter-adds in no fixed order, and two runs of one seed part in
-    their first batch (BENCHMARKS.md)."""
+    their first batch (BENCHMARKS.md). A RuntimeError where this process's JAX
+    has started its backends already (the flag would be ignored)."""
+    if environ is os.environ and "jax" in sys.modules:
+        bridge = getattr(sys.modules["jax"], "_src", None)
+        started = getattr(
+            getattr(bridge, "xla_bridge", None), "backends_are_initialized", None
+        )
+        if started is not None and started():
+            raise RuntimeError(
+                "XLA's deterministic ops must be set before JAX starts its backends"
+            )
     flags = environ.get("XLA_FLAGS", "").split()
     if DETERMINISTIC_FLAG not in flags:
         environ["XLA_FLAGS"] = " ".join([*flags, DETERMINISTIC_FLAG])
