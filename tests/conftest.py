@@ -20,6 +20,27 @@ from mjx_standup import set_dtype  # noqa: E402
 set_dtype(os.environ.get("MJX_STANDUP_DTYPE", "float64"))
 
 
+# The slowest files first (seconds on the 2-core VM, `--durations=0`,
+# 2026-12-22; most of it MJX compiling), so that xdist's workers, which take the
+# files in this order as they finish (pyproject: --no-loadscope-reorder), do not
+# start one of them last: longest-processing-time-first scheduling. Files not
+# named keep their order after these.
+SLOWEST = {
+    "test_shard.py": 229,
+    "test_learn_loop.py": 167,
+    "test_cli.py": 102,
+    "test_sim_env.py": 96,
+    "test_learn_core.py": 68,
+    "test_monitor.py": 57,
+    "test_verify_reach.py": 53,
+    "test_verify_device.py": 43,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: -SLOWEST.get(item.path.name, 0))  # stable
+
+
 @pytest.fixture(scope="session")
 def storm_files():
     stormpy = pytest.importorskip("stormpy")
