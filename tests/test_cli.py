@@ -301,3 +301,22 @@ def test_compile_cache_goes_to_the_user_cache_unless_told(monkeypatch, tmp_path)
         )
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_the_learning_progress_line_names_a_hybrid_batchs_halves(capsys):
+    from mjx_standup.cli.learn import learn_progress
+
+    line = dict(
+        outcomes=dict(goal=3, fallen=1, cap=0), episodes=8, mean_return=12.34,
+        episodes_per_s=5.0,
+    )  # fmt: skip
+    learn_progress(1, 2, line)
+    alone = capsys.readouterr().err
+    assert "goal 3 fallen 1  return 12.3  5.0 ep/s" in alone and "MJX" not in alone
+    split = dict(mjx_robots=4, mujoco_robots=4, mjx_s=7.46, mujoco_s=6.72)
+    learn_progress(2, 2, dict(line, split=split))
+    both = capsys.readouterr().err
+    assert both.endswith("5.0 ep/s  MJX 7.5 s | C 6.7 s   \n")
+    one_side = dict(split, mujoco_robots=0)  # share 1: no halves to compare
+    learn_progress(2, 2, dict(line, split=one_side))
+    assert "MJX" not in capsys.readouterr().err

@@ -55,10 +55,17 @@ def learn_progress(done, total, line):
     o = line["outcomes"]
     mix = " ".join(f"{k} {v}" for k, v in o.items() if v)
     bar = "#" * int(30 * done / total)
+    # A hybrid batch: each half's seconds, to pick --mjx-share by.
+    split = line.get("split") or {}
+    halves = (
+        f"  MJX {split['mjx_s']:.1f} s | C {split['mujoco_s']:.1f} s"
+        if split.get("mjx_robots") and split.get("mujoco_robots")
+        else ""
+    )
     print(
         f"\r  [{bar:<30}] batch {done}/{total}  episodes {line['episodes']}  "
         f"{mix}  return {line['mean_return']:.1f}  "
-        f"{line['episodes_per_s']:.1f} ep/s   ",
+        f"{line['episodes_per_s']:.1f} ep/s{halves}   ",
         end="\n" if done == total else "",
         file=sys.stderr,
         flush=True,
