@@ -371,8 +371,9 @@ repro)
   # robots one an episode (slots_0) and streamed through SLOTS (1,024) robots,
   # then REPRO_EPISODES twice more under XLA's deterministic GPU ops (det_a,
   # det_b); $OUT/same_run.jsonl compares each pair bit for bit
-  # (benchmarks/same_run.py). About 500 s on an H100 host with the carried
-  # compilation cache of a paper call.
+  # (benchmarks/same_run.py). 387.5 s on an H100 host with the carried
+  # compilation cache of a paper call and SLOTS_EPISODES=32768 (2026-12-22,
+  # BENCHMARKS.md).
   [ -f runs/gpu/learn/states.npz ] || stage pipe_c 150 $MJX --backend mujoco \
     statespace --preset $P --out runs/gpu/learn --json $(pipe_resume runs/gpu/learn)
   E=${REPRO_EPISODES:-8192}
