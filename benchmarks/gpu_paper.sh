@@ -184,19 +184,19 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$OUT/log
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), \
 'mujoco', mujoco.__version__)" >>"$OUT/log.txt" 2>&1
 
-# variant DIR SECONDS EPISODES PREFIX [ARG...]: a learning run of EPISODES on the
-# pipe of runs/gpu/learn, in runs/gpu/DIR, on LEARN_BACKEND (default hybrid),
-# its command after PREFIX (e.g. "env XLA_FLAGS=..."; "" for none) and with
+# variant DIR SECONDS EPISODES OPTIONS [ARG...]: a learning run of EPISODES on
+# the pipe of runs/gpu/learn, in runs/gpu/DIR, on LEARN_BACKEND (default
+# hybrid), with the global OPTIONS (e.g. "--deterministic"; "" for none) and
 # ARGs after `learn`; a finished one is not run again.
 variant() {
-  local dir=runs/gpu/$1 secs=$2 episodes=$3 pre=$4
+  local dir=runs/gpu/$1 secs=$2 episodes=$3 opts=$4
   shift 4
   learned "$dir" && return
   mkdir -p "$dir"
   [ -f "$dir/states.npz" ] ||
     cp runs/gpu/learn/states.npz runs/gpu/learn/config.json "$dir/"
   # shellcheck disable=SC2086
-  stage "${dir#runs/gpu/}" "$secs" $pre $MJX --backend "${LEARN_BACKEND:-hybrid}" \
+  stage "${dir#runs/gpu/}" "$secs" $MJX $opts --backend "${LEARN_BACKEND:-hybrid}" \
     learn --preset $P --episodes "$episodes" --out "$dir" --json "$@"
 }
 
@@ -369,8 +369,8 @@ repro)
   # runs/gpu/learn (made here, or carried with RESUME=pipe), REPRO_EPISODES
   # (8,192) episodes twice (rep_a, rep_b), SLOTS_EPISODES (24,576) with the MJX
   # robots one an episode (slots_0) and streamed through SLOTS (1,024) robots,
-  # then REPRO_EPISODES twice more under XLA's deterministic GPU ops (det_a,
-  # det_b); $OUT/same_run.jsonl compares each pair bit for bit
+  # then REPRO_EPISODES twice more under --deterministic (XLA's deterministic
+  # GPU ops; det_a, det_b); $OUT/same_run.jsonl compares each pair bit for bit
   # (benchmarks/same_run.py). 387.5 s on an H100 host with the carried
   # compilation cache of a paper call and SLOTS_EPISODES=32768 (2026-12-22,
   # BENCHMARKS.md).
@@ -381,9 +381,8 @@ repro)
   variant rep_b 120 "$E" ""
   variant slots_0 150 "${SLOTS_EPISODES:-24576}" ""
   variant "slots_${SLOTS:-1024}" 200 "${SLOTS_EPISODES:-24576}" "" --slots "${SLOTS:-1024}"
-  DET="env XLA_FLAGS=--xla_gpu_deterministic_ops=true"
-  variant det_a 150 "$E" "$DET"
-  variant det_b 100 "$E" "$DET"
+  variant det_a 150 "$E" --deterministic
+  variant det_b 100 "$E" --deterministic
   for pair in "rep_a rep_b" "det_a det_b"; do
     set -- $pair
     python3 -m benchmarks.same_run "runs/gpu/$1" "runs/gpu/$2" 2>&1 |

@@ -129,15 +129,12 @@ def deterministic_xla(environ=os.environ) -> None:
     a GPU sums scatter-adds in no fixed order, and two runs of one seed part in
     their first batch (BENCHMARKS.md). A RuntimeError where this process's JAX
     has started its backends already (the flag would be ignored)."""
-    if environ is os.environ and "jax" in sys.modules:
-        bridge = getattr(sys.modules["jax"], "_src", None)
-        started = getattr(
-            getattr(bridge, "xla_bridge", None), "backends_are_initialized", None
+    bridge = sys.modules.get("jax._src.xla_bridge")  # loaded once JAX is
+    started = getattr(bridge, "backends_are_initialized", None)
+    if environ is os.environ and started is not None and started():
+        raise RuntimeError(
+            "XLA's deterministic ops must be set before JAX starts its backends"
         )
-        if started is not None and started():
-            raise RuntimeError(
-                "XLA's deterministic ops must be set before JAX starts its backends"
-            )
     flags = environ.get("XLA_FLAGS", "").split()
     if DETERMINISTIC_FLAG not in flags:
         environ["XLA_FLAGS"] = " ".join([*flags, DETERMINISTIC_FLAG])
