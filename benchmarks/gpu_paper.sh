@@ -88,7 +88,9 @@ fi
 # cores to the hybrid's JAX steps on the CPU device.
 # DETERMINISTIC=1: every command with --deterministic (XLA's deterministic GPU
 # ops: one seed, one run, bit for bit; MJX about 1.5x slower).
-MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}${THREADS:+ --threads $THREADS}${DETERMINISTIC:+ --deterministic}"
+# MJX_TAIL=FRACTION: --mjx-tail (under hybrid, the MJX half's last robots finish
+# their episodes on MuJoCo C once at most that fraction of them still play).
+MJX="python3 -m mjx_standup.cli${TIMESTEP:+ --timestep $TIMESTEP}${DTYPE:+ --dtype $DTYPE}${MJX_SHARE:+ --mjx-share $MJX_SHARE}${MJX_TAIL:+ --mjx-tail $MJX_TAIL}${THREADS:+ --threads $THREADS}${DETERMINISTIC:+ --deterministic}"
 log() { echo "[$(($(date +%s) - START)) s] $*" | tee -a "$OUT/log.txt"; }
 
 # stage NAME SECONDS CMD...: run CMD with at most SECONDS (and never past LIMIT).

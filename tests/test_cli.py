@@ -317,6 +317,11 @@ def test_the_learning_progress_line_names_a_hybrid_batchs_halves(capsys):
     learn_progress(2, 2, dict(line, split=split))
     both = capsys.readouterr().err
     assert both.endswith("5.0 ep/s  MJX 7.5 s | C 6.7 s   \n")
+    tail = dict(split, tail_robots=12, tail_s=0.41)  # --mjx-tail: the MJX half's
+    learn_progress(2, 2, dict(line, split=tail))  # last robots on C, after it
+    assert capsys.readouterr().err.endswith(
+        "5.0 ep/s  MJX 7.5 s + 12 on C 0.4 s | C 6.7 s   \n"
+    )
     one_side = dict(split, mujoco_robots=0)  # share 1: no halves to compare
     learn_progress(2, 2, dict(line, split=one_side))
     assert "MJX" not in capsys.readouterr().err

@@ -32,6 +32,32 @@ def test_make_env_hybrid_reads_the_share(monkeypatch):
     make_env("mujoco")  # the share is read only for the hybrid backend
 
 
+def test_make_env_hybrid_reads_the_mjx_tail(monkeypatch):
+    """--mjx-tail (MJX_STANDUP_MJX_TAIL): off by default, a fraction in [0, 1];
+    `tail_capacity` is that fraction of each device's MJX robots (rounded up)."""
+    from mjx_standup.learn.loop import tail_capacity
+
+    monkeypatch.delenv("MJX_STANDUP_MJX_TAIL", raising=False)
+    env = make_env("hybrid")
+    assert env.tail == 0.0 and tail_capacity(env, 2048) == 0
+    monkeypatch.setenv("MJX_STANDUP_MJX_TAIL", "0.0625")
+    env = make_env("hybrid")
+    assert env.tail == 0.0625
+    # One device here; on a CPU the MJX half plays in chunks (robots.chunk_size).
+    from mjx_standup.sim import robots as rb
+
+    chunk = rb.chunk_size(2048)
+    chunks = -(-2048 // chunk)
+    assert tail_capacity(env, 2048) == chunks * -(-chunk // 16)
+    assert tail_capacity(env, 2048, slots=4) == chunks * 1
+    assert make_env("hybrid", tail=0.5).tail == 0.5  # the argument first
+    for bad in ("1.5", "-0.1", "few"):
+        monkeypatch.setenv("MJX_STANDUP_MJX_TAIL", bad)
+        with pytest.raises(ValueError, match="MJX tail must be"):
+            make_env("hybrid")
+    make_env("mujoco")  # read only for the hybrid backend
+
+
 def test_make_env_reads_the_threads_and_results_do_not_depend_on_them(monkeypatch):
     """--threads (MJX_STANDUP_THREADS): MuJoCo C's thread count, named in the
     run files' device; 4 perturbed robots playing 3 scripted actions on 1 thread
@@ -94,6 +120,7 @@ def test_a_hybrid_run_with_share_0_is_the_mujoco_c_run(
     R.learn(str(run), learn_cfg, env=HybridEnv(StandupEnv(), sim_env, share=0.0))
     meta = json.load(open(run / "config.json"))
     assert meta["learn_backend"] == "hybrid" and meta["learn_mjx_share"] == 0.0
+    assert meta["learn_mjx_tail"] == 0.0
     assert "(0% of each batch) + MuJoCo C" in meta["learn_device"]
     lines = [json.loads(x) for x in open(run / "metrics.jsonl")]
     assert len(lines) == learn_cfg.episodes // learn_cfg.batch
@@ -117,12 +144,13 @@ def cli(*argv):
     )
 
 
+@pytest.mark.parametrize("option", ["--mjx-share", "--mjx-tail"])
 @pytest.mark.parametrize("value", ["1.5", "half"])
-def test_the_command_line_refuses_a_bad_share_in_one_line(value):
-    r = cli("--backend", "hybrid", "--mjx-share", value, "scripted")
+def test_the_command_line_refuses_a_bad_share_in_one_line(option, value):
+    r = cli("--backend", "hybrid", option, value, "scripted")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "--mjx-share" in lines[0], r.stderr
+    assert len(lines) == 1 and option in lines[0], r.stderr
 
 
 def test_scripted_under_hybrid_plays_one_robot_on_mujoco_c():

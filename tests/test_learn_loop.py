@@ -310,6 +310,37 @@ def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
             )
 
 
+def test_an_mjx_tail_handed_to_mujoco_c_plays_the_episodes_of_mjx(
+    mjx_env, sim_env, tiny_states, learn_cfg
+):
+    """The 4 robots above, all on MJX (share 1) streamed through 2 robots, with
+    the whole tail handed over (tail 1): once the last two episodes have both
+    started, each robot still playing stops at the end of its action and MuJoCo
+    C plays the rest of its episode from its MJX state. Each episode is, step by
+    step, the one MJX plays alone (the two simulators' twin episodes, test
+    above), so the hand-over carries the whole state, to the right episode's
+    record; the split says how many robots were handed over."""
+    import jax.numpy as jnp
+
+    from mjx_standup.sim.cpu_batch import HybridEnv
+
+    keys, params, q, table, grid, kw = _four_robots(tiny_states, learn_cfg)
+    group = jnp.zeros(4, jnp.int32)
+    env = HybridEnv(mjx_env, sim_env, share=1.0, tail=1.0)
+    rec = loop.play(env, keys, q, group, params, table, grid, **kw)
+    alone = loop.play(mjx_env, keys, q, group, params, table, grid, **kw)
+    valid = np.asarray(alone.valid)
+    assert 1 <= env.last_split["tail_robots"] <= kw["slots"]
+    assert env.last_split["mujoco_robots"] == 0
+    np.testing.assert_array_equal(np.asarray(rec.valid), valid)
+    for name in ("s", "a", "r", "s_next", "done", "code", "scripted"):
+        np.testing.assert_array_equal(
+            np.where(valid, np.asarray(getattr(rec, name)), 0),
+            np.where(valid, np.asarray(getattr(alone, name)), 0),
+            err_msg=name,
+        )
+
+
 def test_the_host_half_of_a_hybrid_batch_copies_only_its_value_tables():
     """Robots of groups 3, 1, 3 of 5 value tables: tables 1 and 3, indexed 1, 0, 1."""
     values = np.arange(5.0)[:, None, None] * np.ones((5, 2, 730))

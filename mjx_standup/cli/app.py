@@ -44,6 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
         "0.5, or $MJX_STANDUP_MJX_SHARE); a run's results depend on it",
     )
     p.add_argument(
+        "--mjx-tail",
+        type=share,
+        metavar="FRACTION",
+        default=os.environ.get("MJX_STANDUP_MJX_TAIL") or None,
+        help="under --backend hybrid, once at most this fraction of the MJX half's "
+        "robots still play, they finish their episodes on MuJoCo C (default 0: "
+        "off, or $MJX_STANDUP_MJX_TAIL); a run's results depend on it",
+    )
+    p.add_argument(
         "--threads",
         type=count(4096),
         metavar="N",
@@ -198,6 +207,8 @@ def main(argv=None) -> int:
             os.environ["MJX_STANDUP_TIMESTEP"] = repr(float(args.timestep))
         if args.mjx_share is not None:
             os.environ["MJX_STANDUP_MJX_SHARE"] = repr(float(args.mjx_share))
+        if args.mjx_tail is not None:
+            os.environ["MJX_STANDUP_MJX_TAIL"] = repr(float(args.mjx_tail))
         if args.threads is not None:
             os.environ["MJX_STANDUP_THREADS"] = str(int(args.threads))
     except (ValueError, UserError) as e:

@@ -62,6 +62,10 @@ def learn_progress(done, total, line):
         if split.get("mjx_robots") and split.get("mujoco_robots")
         else ""
     )
+    if halves and split.get("tail_robots"):  # the MJX half's tail, on C after it
+        halves = halves.replace(
+            " |", f" + {split['tail_robots']} on C {split['tail_s']:.1f} s |"
+        )
     print(
         f"\r  [{bar:<30}] batch {done}/{total}  episodes {line['episodes']}  "
         f"{mix}  return {line['mean_return']:.1f}  "

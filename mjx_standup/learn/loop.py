@@ -357,9 +357,29 @@ def _episode_fn(env: StandupEnv, max_steps: int, rewards: Rewards, mesh=None):
     return shard.program(run, mesh, in_specs, P(None, shard.AXIS))
 
 
+class Handoff(NamedTuple):
+    """The robots of a streamed MJX program that stopped at the end of an action
+    with their episode going on (`_stream_fn`'s `tail`), one row per robot slot:
+    what MuJoCo C needs to play the rest of their episodes (`_finish_c`)."""
+
+    parked: jax.Array  # [k] bool: this slot's episode goes on elsewhere
+    ep: jax.Array  # [k] int32: its episode (index into this device's batch)
+    t: jax.Array  # [k] int32: its next step
+    sid: jax.Array  # [k] int32: its state id
+    qpos: jax.Array  # [k, nq]
+    qvel: jax.Array  # [k, nv]
+    ctrl: jax.Array  # [k, nu]
+    warmstart: jax.Array  # [k, nv] the constraint solver's warm start
+    goal: jax.Array  # [k, 18]
+    setpoint: jax.Array  # [k, 18]
+    speed: jax.Array  # [k, 18]
+    peak: jax.Array  # [k]
+    steps: jax.Array  # [k] int32
+
+
 @functools.lru_cache(maxsize=8)
 def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
-               mesh=None):  # fmt: skip
+               mesh=None, tail: int = 0):  # fmt: skip
     """Jitted, same arguments and `Episodes` record as `_episode_fn`, with no
     lockstep: `slots` robots (per device) play the B episodes, one control period
     (`StandupEnv.advance`) per loop iteration. A robot whose action has ended
@@ -369,7 +389,15 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
     action nor within an episode, and the loop ends when the last episode does.
 
     Every episode depends only on its own key, params and the action table, as
-    in `_episode_fn`, so both programs give the same record (tested)."""
+    in `_episode_fn`, so both programs give the same record (tested).
+
+    With `tail` > 0 the program returns (record, `Handoff`): once every episode
+    has started and at most `tail` robots (per device) still play, each of them
+    stops at the end of its current action, its episode unfinished, and the loop
+    ends when all have; their records hold the steps played so far. An iteration
+    costs the same for 2,048 robots whether all of them or a few still play, so
+    a batch's last long episodes (the 30-action cap) would otherwise keep the
+    whole program running for them."""
     reset = jax.vmap(env.reset)
     begin = jax.vmap(env.begin)
     advance = jax.vmap(env.advance)
@@ -404,10 +432,10 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
         a, skip = jnp.zeros(k, jnp.int32), jnp.zeros(k, bool)
         state, move, a, skip = decide(busy, state, move, a, skip, ep, sid, t)
         carry = (state, move, a, skip, sid, t, ep, busy, jnp.int32(k),
-                 Episodes.empty(max_steps, n))  # fmt: skip
+                 jnp.zeros(k, bool), Episodes.empty(max_steps, n))  # fmt: skip
 
         def body(c):
-            state, move, a, skip, sid, t, ep, busy, next_ep, rec = c
+            state, move, a, skip, sid, t, ep, busy, next_ep, parked, rec = c
             p = rb.take(params, ep)
             # One control period for every robot in the middle of an action.
             physics = busy & ~skip & move.going
@@ -446,17 +474,32 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
 
             state, sid = jax.lax.cond(jnp.any(take), fresh, lambda x: x, (state, sid))
             t = jnp.where(take, 0, t)
-            # Every robot whose action ended (and episode goes on) acts again.
+            # Every robot whose action ended (and episode goes on) acts again,
+            # but in the tail (`tail`) it stops there instead.
             go = (over & ~finished) | take
+            if tail:
+                handing = (next_ep >= n) & (jnp.sum(busy) <= tail)
+                park = go & ~take & handing
+                go, busy, parked = go & ~park, busy & ~park, parked | park
             state, move, a, skip = decide(go, state, move, a, skip, ep, sid, t)
-            return state, move, a, skip, sid, t, ep, busy, next_ep, rec
+            return state, move, a, skip, sid, t, ep, busy, next_ep, parked, rec
 
         carry = jax.lax.while_loop(lambda c: jnp.any(c[7]), body, carry)
-        return carry[-1]
+        if not tail:
+            return carry[-1]
+        state, _, _, _, sid, t, ep, _, _, parked, rec = carry
+        d = state.data
+        return rec, Handoff(
+            parked, ep, t, sid, d.qpos, d.qvel, d.ctrl, d.qacc_warmstart,
+            state.goal, state.setpoint, state.speed, state.peak, state.steps,
+        )  # fmt: skip
 
     robots, shared = P(shard.AXIS), P()
     in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots,)
-    return shard.program(rb.full_precision(run), mesh, in_specs, P(None, shard.AXIS))
+    out_specs = P(None, shard.AXIS)
+    if tail:
+        out_specs = (out_specs, P(shard.AXIS))
+    return shard.program(rb.full_precision(run), mesh, in_specs, out_specs)
 
 
 def per_robot(params: EnvParams, batch: int) -> EnvParams:
@@ -514,23 +557,40 @@ def play(
             env, keys, values, group, params, table, grid, max_steps, rewards,
             eps, sample_mode, start_mode, action_decay,
         )  # fmt: skip
+    rec, _ = _play_mjx(
+        env, keys, values, group, params, table, grid, eps, max_steps, rewards,
+        sample_mode, start_mode, action_decay, slots, lockstep,
+    )  # fmt: skip
+    return rec
+
+
+def _play_mjx(env, keys, values, group, params, table, grid, eps, max_steps,
+              rewards, sample_mode, start_mode, action_decay, slots, lockstep,
+              tail: float = 0.0):  # fmt: skip
+    """`play` on MJX: (record, handed) where, with `tail` > 0 (a fraction of each
+    device's robots, `_stream_fn`), `handed` is (the robots [h] of the batch whose
+    episodes stopped unfinished, their `Handoff` rows as NumPy) or None."""
+    batch = int(jnp.shape(group)[0])
     size = shard.padded(rb.chunk_size(batch))
+    tail_n = 0
     if lockstep:
         fn = _episode_fn(env, max_steps, rewards, shard.mesh())
     else:
-        per_device = max(
-            1, min(size if slots is None else slots, size) // shard.count()
-        )
-        fn = _stream_fn(env, max_steps, rewards, per_device, shard.mesh())
+        per_device = _slots_per_device(size, slots)
+        tail_n = math.ceil(tail * per_device)
+        fn = _stream_fn(env, max_steps, rewards, per_device, shard.mesh(), tail_n)
     group = jnp.asarray(group, jnp.int32)
     scalars = (jnp.int32(sample_mode), jnp.int32(start_mode), jnp.float32(action_decay))
     shared = shard.put_replicated((values, table, grid))
-    parts = []
+    parts, handed = [], []
     for lo in range(0, batch, size):
         idx = jnp.minimum(jnp.arange(lo, lo + size), batch - 1)  # pad: repeat last
         p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
         k, g, e, p = shard.put_batch((keys[idx], group[idx], eps[idx], p))
         out = fn(k, shared[0], g, e, *scalars, *shared[1:], p)
+        if tail_n:
+            out, h = out
+            handed.append((lo, size, h))
         parts.append(out)
     if len(parts) == 1 and size == batch:
         rec = Episodes(*parts[0])
@@ -545,7 +605,25 @@ def play(
         # Several hosts: every host gets the whole batch's records once per batch
         # and updates its own (identical) Q and counts from them.
         rec = rec.map(lambda x: jnp.asarray(shard.to_host(x)))
-    return rec
+    return rec, _handed(handed, batch) if tail_n else None
+
+
+def _handed(chunks, batch: int):
+    """(robots [h] of the batch, `Handoff` rows [h] as NumPy) of the slots that
+    stopped unfinished in each chunk (lo, size, Handoff): a slot's episode index
+    is within its device's share of the chunk."""
+    robots, rows = [], []
+    devices = shard.count()
+    for lo, size, h in chunks:
+        h = Handoff(*(shard.to_host(x) for x in h))
+        per_device = size // devices
+        slots = len(h.parked) // devices
+        device = np.arange(len(h.parked)) // slots
+        b = lo + device * per_device + h.ep
+        keep = h.parked & (b < batch)  # a padding robot repeats the last one
+        robots.append(b[keep])
+        rows.append(Handoff(*(x[keep] for x in h)))
+    return np.concatenate(robots), Handoff(*(np.concatenate(x) for x in zip(*rows)))
 
 
 @jax.jit
@@ -564,10 +642,12 @@ _c_ending = jax.jit(_ending, static_argnames=("rewards",))
 # The MuJoCo C rollouts' state mapping: a k-d tree on the host, the same ids as
 # `map_states` (mapper.HostMapper).
 _c_mapper = HostMapper()
+# The MJX half's tail (`_finish_c`) maps in another thread, with its own tree.
+_tail_mapper = HostMapper()
 
 
-def _c_map(table, grid, obs, outcome, a, rewards):
-    sid2 = _c_mapper(table, grid, obs, outcome)
+def _c_map(table, grid, obs, outcome, a, rewards, mapper=_c_mapper):
+    sid2 = mapper(table, grid, obs, outcome)
     code, r = _c_ending(a, sid2, table, rewards)
     return sid2, code, r
 
@@ -619,6 +699,62 @@ def _play_c(env, keys, values, group, params, table, grid, max_steps, rewards,
     return rec.map(jnp.asarray)
 
 
+def _finish_c(env, rec: Episodes, handed, keys, values, group, params, table,
+              grid, eps, pad_to: int, max_steps, rewards, sample_mode,
+              start_mode, action_decay) -> Episodes:  # fmt: skip
+    """`rec` (the MJX record of these keys, ...) with the episodes that `handed`
+    (`_play_mjx`'s robots and `Handoff` rows) stopped unfinished played to their
+    end on MuJoCo C (`CpuEnv` `env`): each robot from its MJX state at the end of
+    its last action (`CpuBatch.restore`), its next step and state id, with its
+    own key's action draws, as `_play_c` plays (random faults' offsets from a
+    stream seeded by the robot's key). The C batch is padded to `pad_to` robots
+    (the most a batch can hand over) so that the small jitted steps compile once."""
+    robots, h = handed
+    n = len(robots)
+    m = max(pad_to, n)
+    pad = np.concatenate([np.arange(n), np.zeros(m - n, np.int64)])
+    idx = np.asarray(robots)[pad]
+    h = Handoff(*(np.asarray(x)[pad] for x in h))
+    keys_h = jnp.asarray(np.asarray(keys)[idx])
+    params_h = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], params)
+    _, k_act, start = _c_start(keys_h, jnp.asarray(params_h.joint_noise), start_mode)
+    seeds = [int.from_bytes(np.asarray(k).tobytes(), "little") for k in keys_h]
+    sim = env.batch(
+        m, fault=params_h.fault, friction=params_h.friction_scale, seeds=seeds
+    )
+    sim.restore(
+        h.qpos, h.qvel, h.ctrl, h.warmstart, h.peak, h.goal, h.setpoint, h.speed,
+        h.steps,
+    )  # fmt: skip
+    out = rec.map(np.array)  # a writable host copy
+    vals, gidx = _tables_of(values, np.asarray(group)[idx])
+    e = jnp.asarray(np.asarray(eps)[idx], jnp.float32)
+    mode, decay = jnp.int32(sample_mode), jnp.float32(action_decay)
+    t, sid = h.t.astype(np.int32), jnp.asarray(h.sid)
+    alive = (np.arange(m) < n) & (t < max_steps)
+    start_h = np.asarray(start)
+    while alive.any():
+        a = _c_choose(vals, gidx, sid, k_act, jnp.asarray(t), e, mode, start, decay)
+        a_host = np.asarray(a)
+        sim.step(a_host, active=alive)
+        sid2, code, r = _c_map(
+            table, grid, sim.obs(), sim.outcome, a, rewards, _tail_mapper
+        )
+        code_h = np.asarray(code)
+        done = code_h != CAP
+        row = (
+            np.asarray(sid), a_host, np.asarray(r), np.asarray(sid2), done, alive,
+            code_h, t < start_h,
+        )  # fmt: skip
+        at, b = t[alive], idx[alive]
+        for buf, x in zip(out, row):
+            buf[at, b] = x[alive]
+        t = t + alive
+        sid = jnp.where(jnp.asarray(alive), sid2, sid)
+        alive = alive & ~done & (t < max_steps)
+    return out
+
+
 def _host_device():
     """JAX's CPU device, where the MuJoCo C half of a hybrid batch runs its small
     programs (action choice, state mapping) so that they never queue behind the
@@ -633,8 +769,9 @@ def _host_device():
 def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     """`play` on a `HybridEnv`: the first `env.mjx_split(B)` robots on MJX, in a
     thread of their own (its compile and dispatch; the program then runs on the
-    accelerator), the rest on MuJoCo C in this thread at the same time, their
-    JAX steps on the CPU device; the record is both halves side by side, each
+    accelerator; with `env.tail`, then the rest of its last long episodes on
+    MuJoCo C), the rest on MuJoCo C in this thread at the same time, their JAX
+    steps on the CPU device; the record is both halves side by side, each
     robot's columns those its backend gives alone. `env.last_split` tells how
     long each half took (seconds, until its record was ready)."""
     import concurrent.futures
@@ -642,8 +779,9 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
 
     batch = int(np.shape(group)[0])
     k = env.mjx_split(batch)
-    if k in (0, batch):  # all on one backend
-        t0 = time.perf_counter()
+    tail = getattr(env, "tail", 0.0)
+    t0 = time.perf_counter()
+    if k == 0 or (k == batch and not tail):  # all on one backend, as it plays
         sub = env.cpu if k == 0 else env.mjx
         rec = play(sub, keys, values, group, params, table, grid, epsilon=eps, **kw)
         jax.block_until_ready(rec)
@@ -661,43 +799,82 @@ def _play_hybrid(env, keys, values, group, params, table, grid, eps, kw):
     # The host half's inputs, copied to the CPU before the MJX half is queued
     # (a copy after it would wait for it): only the value tables its robots use.
     host = _host_device()
-    host_in = (
-        *_tables_of(values, np.asarray(group)[k:]),
-        part(keys, k, batch),
-        part(params, k, batch),
-        eps[k:],
-        table,
-        grid,
-    )
-    if host is not None:
-        host_in = jax.device_put(host_in, host)
+    host_in = None
+    if k < batch:
+        host_in = (
+            *_tables_of(values, np.asarray(group)[k:]),
+            part(keys, k, batch),
+            part(params, k, batch),
+            eps[k:],
+            table,
+            grid,
+        )
+        if host is not None:
+            host_in = jax.device_put(host_in, host)
     t0 = time.perf_counter()
 
     def mjx_half():
-        rec = play(
-            env.mjx, part(keys, 0, k), values, part(group, 0, k),
-            part(params, 0, k), table, grid, epsilon=eps[:k], **kw,
+        args = (
+            part(keys, 0, k), values, part(group, 0, k), part(params, 0, k),
+            table, grid, eps[:k],
+        )  # fmt: skip
+        rec, handed = _play_mjx(
+            env.mjx, *args, kw["max_steps"], kw["rewards"], kw["sample_mode"],
+            kw["start_mode"], kw["action_decay"], kw["slots"], kw["lockstep"],
+            tail=tail,
         )  # fmt: skip
         jax.block_until_ready(rec)
-        return rec, time.perf_counter() - t0
+        mjx_s = time.perf_counter() - t0
+        n = 0 if handed is None else len(handed[0])
+        if n:
+            cap = tail_capacity(env, k, kw["slots"])
+            rec = _finish_c(env.cpu, rec, handed, *args, cap, **c_kw)
+            rec = rec.map(jnp.asarray)
+        return rec, mjx_s, n, time.perf_counter() - t0 - mjx_s
 
+    c_rec, c_s, physics = None, 0.0, {}
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         mjx_future = pool.submit(mjx_half)
-        v, g, kk, p, e, tb, gr = host_in
-        where = contextlib.nullcontext() if host is None else jax.default_device(host)
-        with where:
-            c_rec = _play_c(env.cpu, kk, v, g, p, tb, gr, epsilon=e, **c_kw)
-        c_rec = c_rec.map(np.asarray)
-        c_s = time.perf_counter() - t0
-        mjx_rec, mjx_s = mjx_future.result()
+        if host_in is not None:
+            v, g, kk, p, e, tb, gr = host_in
+            where = (
+                contextlib.nullcontext() if host is None else jax.default_device(host)
+            )
+            with where:
+                c_rec = _play_c(env.cpu, kk, v, g, p, tb, gr, epsilon=e, **c_kw)
+            c_rec = c_rec.map(np.asarray)
+            c_s = time.perf_counter() - t0
+            physics = dict(
+                mujoco_physics_s=env.cpu.last_physics["physics_s"],
+                mujoco_action_steps=env.cpu.last_physics["action_steps"],
+            )
+        mjx_rec, mjx_s, handed, tail_s = mjx_future.result()
     env.last_split = dict(
         mjx_robots=k, mujoco_robots=batch - k, mjx_s=mjx_s, mujoco_s=c_s,
-        mujoco_physics_s=env.cpu.last_physics["physics_s"],
-        mujoco_action_steps=env.cpu.last_physics["action_steps"],
+        **(dict(tail_robots=handed, tail_s=tail_s) if tail else {}),
+        **physics,
     )  # fmt: skip
+    if c_rec is None:
+        return mjx_rec
     return Episodes(
         *(jnp.concatenate([a, jnp.asarray(b)], axis=1) for a, b in zip(mjx_rec, c_rec))
     )
+
+
+def _slots_per_device(size: int, slots: int | None) -> int:
+    """The robots each device simulates for a chunk of `size` episodes."""
+    return max(1, min(size if slots is None else slots, size) // shard.count())
+
+
+def tail_capacity(env, mjx_robots: int, slots: int | None = None) -> int:
+    """The most robots the MJX half (`mjx_robots` episodes through `slots`) of a
+    hybrid batch hands over to MuJoCo C: `HybridEnv.tail` of each device's
+    robots, per chunk (`_play_mjx`)."""
+    tail = getattr(env, "tail", 0.0)
+    size = shard.padded(rb.chunk_size(mjx_robots))
+    chunks = -(-mjx_robots // size)
+    per_device = _slots_per_device(size, slots)
+    return chunks * shard.count() * math.ceil(tail * per_device)
 
 
 def _tables_of(values, group):

@@ -268,7 +268,11 @@ def learn(
             learn_versions=dict(jax=jax.__version__),
             learn_device=_device(env),
             learn_backend=env.backend,
-            **({"learn_mjx_share": env.share} if env.backend == "hybrid" else {}),
+            **(
+                {"learn_mjx_share": env.share, "learn_mjx_tail": env.tail}
+                if env.backend == "hybrid"
+                else {}
+            ),
             learn_motion=env.motion.to_dict(),
             learn_timestep=getattr(env, "timestep", None),
             # XLA's flags, e.g. --deterministic's (a GPU run's reproducibility).

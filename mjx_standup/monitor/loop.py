@@ -229,7 +229,11 @@ class _Monitor:
             xla_flags=os.environ.get("XLA_FLAGS", ""),  # e.g. --deterministic's
             device=self.env_device(),
             backend=self.env.backend,
-            **({"mjx_share": self.env.share} if self.env.backend == "hybrid" else {}),
+            **(
+                {"mjx_share": self.env.share, "mjx_tail": self.env.tail}
+                if self.env.backend == "hybrid"
+                else {}
+            ),
             motion=self.env.motion.to_dict(),
             timestep=timestep,
             # The physical reference of the summary: the scripted stand-up

@@ -190,6 +190,27 @@ class CpuBatch:
             getattr(self, name)[:] = getattr(other, name)[src]
         self.sim.forward()
 
+    def restore(
+        self, qpos, qvel, ctrl, warmstart, peak, goal, setpoint, speed, steps
+    ) -> None:
+        """Every robot continues from another simulator's state at the end of an
+        action, its episode running: positions, velocities, controls and the
+        solver's warm start, the servos' setpoints and speeds, the goals, the
+        highest torso height and the actions taken (each [B, ...]; an MJX robot
+        handed over mid-episode: learn.loop._finish_c)."""
+        self.qpos[:] = qpos
+        self.qvel[:] = qvel
+        self.ctrl[:] = ctrl
+        self.sim.bind("qacc_warmstart")[:] = warmstart
+        self.sim.forward()
+        self.peak[:] = peak
+        self.goal[:] = goal
+        self.setpoint[:] = setpoint
+        self.speed[:] = speed
+        self.steps[:] = steps
+        self.periods[:] = 0
+        self.outcome[:] = task.RUNNING
+
     def step(self, actions, active=None) -> np.ndarray:
         """One action per robot (ids 0..729); returns the outcome codes [B].
         Robots whose episode has ended, and those not `active` [B] bool, are left
@@ -280,14 +301,22 @@ class HybridEnv:
     same time; what is not a batch of episodes (the pipe, scripted runs) runs on
     MuJoCo C, whose attributes this object otherwise has. The split depends on
     B and `share` only, so a run is reproducible; each robot's episode is the
-    one its backend plays alone (tested)."""
+    one its backend plays alone (tested).
+
+    With `tail` > 0, once every episode of the MJX half has started and at most
+    that fraction of its robots still play, each stops at the end of its action
+    and MuJoCo C plays the rest of its episode from there (learn.loop._finish_c),
+    so the MJX program does not run on for a few long episodes (an iteration of
+    2,048 robots costs the same with 20 of them playing). Those robots' episodes
+    are then MJX's up to that action and MuJoCo C's after it."""
 
     backend = "hybrid"
 
-    def __init__(self, mjx_env, cpu_env: CpuEnv, share: float = 0.5):
+    def __init__(self, mjx_env, cpu_env: CpuEnv, share: float = 0.5, tail: float = 0.0):
         self.mjx = mjx_env
         self.cpu = cpu_env
         self.share = check_share(share)
+        self.tail = check_share(tail, "MJX tail")
 
     def __getattr__(self, name):
         if name in ("mjx", "cpu"):  # not set yet (copy, unpickling)
@@ -299,16 +328,17 @@ class HybridEnv:
         return int(round(self.share * batch))
 
 
-def check_share(share) -> float:
-    """The fraction of each batch on MJX under `hybrid`: a number in [0, 1]."""
+def check_share(share, what: str = "MJX share") -> float:
+    """A fraction under `hybrid` (of each batch on MJX, or the MJX tail handed
+    to MuJoCo C): a number in [0, 1]."""
     try:
         x = float(share)
     except (TypeError, ValueError):
         raise ValueError(
-            f"the MJX share must be a number in [0, 1], got {share!r}"
+            f"the {what} must be a number in [0, 1], got {share!r}"
         ) from None
     if not 0.0 <= x <= 1.0:
-        raise ValueError(f"the MJX share must be in [0, 1], got {share!r}")
+        raise ValueError(f"the {what} must be in [0, 1], got {share!r}")
     return x
 
 
@@ -318,6 +348,18 @@ def share_setting(share: float | None = None) -> float:
     if share is None:
         share = os.environ.get("MJX_STANDUP_MJX_SHARE") or 0.5
     return check_share(share)
+
+
+def tail_setting(tail: float | None = None) -> float:
+    """The MJX tail asked for (`HybridEnv`): `tail`, else $MJX_STANDUP_MJX_TAIL
+    (the command line's --mjx-tail sets it), else TAIL_DEFAULT."""
+    if tail is None:
+        tail = os.environ.get("MJX_STANDUP_MJX_TAIL") or TAIL_DEFAULT
+    return check_share(tail, "MJX tail")
+
+
+# Off until measured on a GPU (BENCHMARKS.md).
+TAIL_DEFAULT = 0.0
 
 
 def threads_setting(threads: int | str | None = None) -> int | None:
@@ -390,9 +432,11 @@ def make_env(
     timestep=None,
     share: float | None = None,
     threads: int | None = None,
+    tail: float | None = None,
 ):
     """`StandupEnv` (MJX), `CpuEnv` (MuJoCo C) or `HybridEnv` (both, MJX taking
-    `share_setting(share)` of each batch) for a backend name (`resolve`), with
+    `share_setting(share)` of each batch, its tail `tail_setting(tail)`) for a
+    backend name (`resolve`), with
     the physics step `timestep_setting(timestep)` and MuJoCo C over
     `threads_setting(threads)` threads."""
     timestep = timestep_setting(timestep)
@@ -406,5 +450,5 @@ def make_env(
     mjx_env = StandupEnv(model_path, motion_cfg, timestep=timestep)
     if name == "hybrid":
         cpu_env = CpuEnv(model_path, motion_cfg, threads=threads, timestep=timestep)
-        return HybridEnv(mjx_env, cpu_env, share)
+        return HybridEnv(mjx_env, cpu_env, share, tail_setting(tail))
     return mjx_env
