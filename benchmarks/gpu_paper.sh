@@ -339,7 +339,9 @@ sweep)
 paper)
   # The whole paper pipeline with the physics on MuJoCo C over the host's cores
   # and Q, the counts and verify on the GPU (the default), or learning on both
-  # at once: TIMESTEP=0.005 DTYPE=float32 LEARN_BACKEND=hybrid MJX_SHARE=0.5 ran
+  # at once (with MJX_TAIL=0.0625, the default: 386 s from nothing on a fresh
+  # H100 host, learning 260 s, 2026-12-22): TIMESTEP=0.005 DTYPE=float32
+  # LEARN_BACKEND=hybrid MJX_SHARE=0.5 ran
   # it all in one call of 355 s on an H200 host (2026-12-21, evening: the pipe
   # 34 s, learning 250 s at 429 episodes/s, the sweep 60 s; MJX alone learned
   # 381 episodes/s there, MuJoCo C alone 250: BENCHMARKS.md),

@@ -33,16 +33,19 @@ def test_make_env_hybrid_reads_the_share(monkeypatch):
 
 
 def test_make_env_hybrid_reads_the_mjx_tail(monkeypatch):
-    """--mjx-tail (MJX_STANDUP_MJX_TAIL): off by default, a fraction in [0, 1];
-    `tail_capacity` is that fraction of each device's MJX robots (rounded up)."""
+    """--mjx-tail (MJX_STANDUP_MJX_TAIL): a fraction in [0, 1], 1/16 by default
+    (0: off); `tail_capacity` is that fraction of each device's MJX robots
+    (rounded up)."""
     from mjx_standup.learn.loop import tail_capacity
 
     monkeypatch.delenv("MJX_STANDUP_MJX_TAIL", raising=False)
     env = make_env("hybrid")
+    assert env.tail == 0.0625 == HybridEnv(None, None).tail
+    monkeypatch.setenv("MJX_STANDUP_MJX_TAIL", "0")
+    env = make_env("hybrid")
     assert env.tail == 0.0 and tail_capacity(env, 2048) == 0
     monkeypatch.setenv("MJX_STANDUP_MJX_TAIL", "0.0625")
     env = make_env("hybrid")
-    assert env.tail == 0.0625
     # One device here; on a CPU the MJX half plays in chunks (robots.chunk_size).
     from mjx_standup.sim import robots as rb
 
@@ -120,7 +123,7 @@ def test_a_hybrid_run_with_share_0_is_the_mujoco_c_run(
     R.learn(str(run), learn_cfg, env=HybridEnv(StandupEnv(), sim_env, share=0.0))
     meta = json.load(open(run / "config.json"))
     assert meta["learn_backend"] == "hybrid" and meta["learn_mjx_share"] == 0.0
-    assert meta["learn_mjx_tail"] == 0.0
+    assert meta["learn_mjx_tail"] == 0.0625  # the default (no MJX half here)
     assert "(0% of each batch) + MuJoCo C" in meta["learn_device"]
     lines = [json.loads(x) for x in open(run / "metrics.jsonl")]
     assert len(lines) == learn_cfg.episodes // learn_cfg.batch

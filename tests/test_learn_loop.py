@@ -271,14 +271,15 @@ def test_a_hybrid_batch_is_each_backends_episodes_side_by_side(
 ):
     """8 robots, the 4 above twice, on a HybridEnv with share 0.5: the first 4
     play on MJX and the last 4 on MuJoCo C at once, and each half's record is
-    exactly what its backend gives alone (every field, padding included)."""
+    exactly what its backend gives alone (every field, padding included), with
+    no MJX tail handed to MuJoCo C (`--mjx-tail 0`; the test below hands one)."""
     import jax
     import jax.numpy as jnp
 
     from mjx_standup.sim.cpu_batch import HybridEnv
 
     keys, params, q, table, grid, kw = _four_robots(tiny_states, learn_cfg)
-    env = HybridEnv(mjx_env, sim_env, share=0.5)
+    env = HybridEnv(mjx_env, sim_env, share=0.5, tail=0.0)
     assert env.mjx_split(8) == 4 and env.backend == "hybrid"
     assert env.timestep == sim_env.timestep  # the rest is MuJoCo C's
     keys2, params2 = jax.tree_util.tree_map(

@@ -441,6 +441,7 @@ def test_a_hybrid_monitor_with_share_0_is_the_mujoco_c_monitor(
     monitor(learned_run, out, SCENARIOS, CFG, env=HybridEnv(StandupEnv(), sim_env, 0.0))
     meta = json.load(open(os.path.join(out, "config.json")))
     assert meta["backend"] == "hybrid" and meta["mjx_share"] == 0.0
+    assert meta["mjx_tail"] == 0.0625  # the default, recorded
     files = sorted(glob.glob(os.path.join(out_c, "*", "iterations.csv")))
     assert len(files) == len(SCENARIOS)
     for f in files:

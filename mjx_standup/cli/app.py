@@ -49,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FRACTION",
         default=os.environ.get("MJX_STANDUP_MJX_TAIL") or None,
         help="under --backend hybrid, once at most this fraction of the MJX half's "
-        "robots still play, they finish their episodes on MuJoCo C (default 0: "
-        "off, or $MJX_STANDUP_MJX_TAIL); a run's results depend on it",
+        "robots still play, they finish their episodes on MuJoCo C (default "
+        "0.0625, or $MJX_STANDUP_MJX_TAIL; 0: off); a run's results depend on it",
     )
     p.add_argument(
         "--threads",

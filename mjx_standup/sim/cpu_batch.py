@@ -294,6 +294,11 @@ class CpuEnv:
         return qpos
 
 
+# 128 of 2,048 MJX robots: on an H100 host it took the capped batches' MJX half
+# from 13.2 to 7.0 s (BENCHMARKS.md, 2026-12-22, "The MJX half's tail").
+TAIL_DEFAULT = 0.0625
+
+
 class HybridEnv:
     """MJX on the accelerator and MuJoCo C on the host's cores at once: every batch
     of episodes (`learn.loop.play`: learning and monitoring) is split, its first
@@ -312,7 +317,9 @@ class HybridEnv:
 
     backend = "hybrid"
 
-    def __init__(self, mjx_env, cpu_env: CpuEnv, share: float = 0.5, tail: float = 0.0):
+    def __init__(
+        self, mjx_env, cpu_env: CpuEnv, share: float = 0.5, tail: float = TAIL_DEFAULT
+    ):
         self.mjx = mjx_env
         self.cpu = cpu_env
         self.share = check_share(share)
@@ -356,10 +363,6 @@ def tail_setting(tail: float | None = None) -> float:
     if tail is None:
         tail = os.environ.get("MJX_STANDUP_MJX_TAIL") or TAIL_DEFAULT
     return check_share(tail, "MJX tail")
-
-
-# Off until measured on a GPU (BENCHMARKS.md).
-TAIL_DEFAULT = 0.0
 
 
 def threads_setting(threads: int | str | None = None) -> int | None:
