@@ -130,6 +130,46 @@ def _random_dtmc(rng, n):
     return Dtmc.from_coo(n, src, dst, prob, labels={"t": [n - 1]}, init=0)
 
 
+def _scipy_csr(n, src, dst, prob):
+    import scipy.sparse as sp
+
+    m = sp.coo_matrix((prob, (src, dst)), shape=(n, n)).tocsr()
+    m.sum_duplicates()
+    m.sort_indices()
+    return m
+
+
+@pytest.mark.parametrize("order", ["sorted", "shuffled", "duplicates", "zeros"])
+def test_from_coo_equals_scipy_in_every_order(order):
+    # Triples already in CSR order skip SciPy's conversion: the same arrays as
+    # SciPy's COO -> CSR (duplicates summed, explicit zeros kept) either way.
+    rng = np.random.default_rng(11)
+    n = 40
+    m = _random_dtmc(rng, n)
+    src = np.repeat(np.arange(n), np.diff(m.indptr))
+    dst, prob = m.indices.astype(np.int64), m.probs.copy()
+    if order == "shuffled":
+        perm = rng.permutation(src.size)
+        src, dst, prob = src[perm], dst[perm], prob[perm]
+    elif order == "duplicates":  # one entry split in two halves, adjacent
+        src, dst = np.insert(src, 5, src[5]), np.insert(dst, 5, dst[5])
+        prob = np.insert(prob, 5, prob[5] / 2)
+        prob[6] /= 2
+    elif order == "zeros":
+        prob[::7] = 0.0
+    got = Dtmc.from_coo(n, src, dst, prob)
+    want = _scipy_csr(n, src, dst, prob)
+    np.testing.assert_array_equal(got.indptr, want.indptr)
+    np.testing.assert_array_equal(got.indices, want.indices)
+    np.testing.assert_array_equal(got.probs, want.data)
+    assert got.indices.dtype == np.int32 and got.indptr.dtype == np.int64
+
+
+def test_from_coo_refuses_ids_out_of_range():
+    with pytest.raises(ValueError):
+        Dtmc.from_coo(3, [0, 1], [1, 3], [1.0, 1.0])
+
+
 def test_tra_lab_and_drn_round_trip(tmp_path):
     m = _random_dtmc(np.random.default_rng(3), 30)
     write_tra(tmp_path / "m.tra", m)
@@ -316,3 +356,50 @@ def test_drn_byte_reader_with_random_blanks_equals_the_line_reader(tmp_path):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert fast[4] == slow[4] and fast[5] == slow[5]
     assert accepted >= 8
+
+
+def _rows(texts, width=24):
+    """[n, width] uint8: each text's bytes, padded with blanks."""
+    out = np.full((len(texts), width), 32, np.uint8)
+    for i, t in enumerate(texts):
+        out[i, : len(t)] = np.frombuffer(t, np.uint8)
+    return out
+
+
+def test_repeated_probabilities_are_parsed_once_each_and_equal_parsing_all():
+    from mjx_standup.verify import explicit as X
+
+    rng = np.random.default_rng(5)
+    pool = [b"0.5", b"0.25", b"0.9800000000000001", b"1e-3", b"0.1", b"1.0"]
+    texts = [pool[i] for i in rng.integers(0, len(pool), 500)]
+    rows = _rows(texts)
+    first, inverse = X._distinct_rows(rows)
+    assert first.size == len(pool)
+    np.testing.assert_array_equal(rows[first][inverse], rows)
+    np.testing.assert_array_equal(X._floats(rows), [float(t) for t in texts])
+    # Values that do not repeat take NumPy's parser on every row: same answer.
+    many = [repr(float(x)).encode() for x in rng.random(500)]
+    assert X._distinct_rows(_rows(many)) is None
+    np.testing.assert_array_equal(X._floats(_rows(many)), [float(t) for t in many])
+    # One unreadable value among repeated ones: None (the line reader then names it).
+    assert X._floats(_rows(texts[:-1] + [b"0.5x"])) is None
+
+
+def test_rows_that_share_a_hash_are_not_taken_for_one():
+    # Two different 16-byte rows built to collide under the row hash: the check
+    # row by row refuses them and every value is parsed on its own.
+    from mjx_standup.verify import explicit as X
+
+    a = np.frombuffer(b"0.250000", np.uint64)[0]
+    b = np.frombuffer(b"0.125000", np.uint64)[0]
+    a1 = np.frombuffer(b"00000001", np.uint64)[0]
+    p = np.uint64(0x100000001B3)
+    with np.errstate(over="ignore"):
+        b1 = (a * p) ^ a1 ^ (b * p)  # a * p ^ a1 == b * p ^ b1
+    r1 = np.frombuffer(np.array([a, a1]).tobytes(), np.uint8)
+    r2 = np.frombuffer(np.array([b, b1]).tobytes(), np.uint8)
+    assert not np.array_equal(r1, r2)
+    rows = np.stack([r1, r2] * 40)
+    assert X._distinct_rows(rows) is None
+    same = np.stack([r1] * 80)
+    assert X._distinct_rows(same)[0].size == 1

@@ -147,6 +147,56 @@ def test_a_stiff_chain_with_an_absorbing_init_is_exact_and_fast():
     assert res.certified and abs(res.at(1) - 1.0) <= res.bound + 1e-12
 
 
+def _prob01_reference(dense: np.ndarray, target, stop):
+    """(no, yes) by boolean fixed points on the dense matrix, one state at a
+    time: states that can reach the target with stop states absorbing, and
+    those that can reach a `no` state avoiding the target."""
+    n = dense.shape[0]
+    edge = (dense > 0) & ~stop[:, None]
+
+    def can_reach(goal):
+        reach = goal.copy()
+        while True:
+            grown = reach | np.array([edge[s, reach].any() for s in range(n)])
+            if np.array_equal(grown, reach):
+                return reach
+            reach = grown
+
+    no = ~can_reach(target)
+    return no, ~can_reach(no) | target
+
+
+@pytest.mark.parametrize("shape", ["acyclic", "rings", "random"])
+@pytest.mark.parametrize("until", [False, True])
+def test_prob01_equals_a_dense_fixed_point(shape, until):
+    """graph.prob01 (one Graph shared by every property, as `check` does) equals
+    a dense boolean fixed point, for F target and for (¬avoid) U target; an
+    explicit zero in the matrix is not an edge."""
+    from mjx_standup.verify.graph import Graph, prob01, reachable_from
+
+    n = 120
+    d = random_dtmc(3, n=n, out=3, stiff=False, shape=shape)
+    m = d.matrix().tocsr()
+    m.data[::9] = 0.0  # explicit zeros: no edges
+    g = Graph(m)
+    rng = np.random.default_rng(1)
+    dense = m.toarray()
+    for _ in range(4):
+        target = rng.random(n) < 0.05
+        avoid = (rng.random(n) < 0.1) if until else None
+        stop = target | (avoid if until else False)
+        want = _prob01_reference(dense, target, stop)
+        for got in (prob01(g, target, avoid=avoid), prob01(m, target, avoid=avoid)):
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+    start = np.zeros(n, bool)
+    start[0] = True
+    reach = start.copy()
+    for _ in range(n):
+        reach |= (dense[reach] > 0).any(axis=0)
+    np.testing.assert_array_equal(reachable_from(g, start), reach)
+
+
 @pytest.mark.parametrize(
     "shape, how", [("acyclic", "triangular"), ("rings", "block-lu"), ("random", "lu")]
 )

@@ -175,8 +175,9 @@ def check_file(
     try:
         if method in ("auto", "host"):
             inits = dtmc.inits
-            m = dtmc.matrix()  # shared by the properties, as the live states
-            live = host.live_states(m, inits)
+            m = dtmc.matrix()  # shared by the properties, as its graph and
+            graph = host.Graph(m)  # the live states
+            live = host.live_states(graph, inits)
             results = [
                 pctl.check(
                     dtmc,
@@ -186,6 +187,7 @@ def check_file(
                     rewards=dtmc.rewards,
                     matrix=m,
                     live=live,
+                    graph=graph,
                 )
                 for p in props
             ]

@@ -60,6 +60,23 @@ def label_mask(labels: dict, n: int, names) -> np.ndarray:
     return out
 
 
+def _sorted_csr(n: int, src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """The CSR indptr of (src, dst) pairs already in CSR order (rows
+    non-decreasing, columns strictly increasing within a row, all in 0..n−1), or
+    None: then SciPy sorts and sums duplicates. Spares a small model file
+    SciPy's COO conversion, about as long as its whole check."""
+    if src.size == 0 or src.shape != dst.shape:
+        return None
+    if min(src[0], dst.min()) < 0 or max(src[-1], dst.max()) >= n:
+        return None
+    step = np.diff(src)
+    if np.any(step < 0) or np.any((step == 0) & (np.diff(dst) <= 0)):
+        return None
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    return indptr
+
+
 @dataclass(frozen=True)
 class Dtmc:
     """A sparse DTMC: CSR rows are source states, columns are successors."""
@@ -82,6 +99,17 @@ class Dtmc:
     @classmethod
     def from_coo(cls, n, src, dst, prob, *, labels=None, init=0) -> Dtmc:
         """Build from (src, dst, prob) triples; duplicates are summed."""
+        src, dst = np.asarray(src, np.int64), np.asarray(dst, np.int64)
+        prob = np.asarray(prob, np.float64)
+        indptr = _sorted_csr(n, src, dst)
+        if indptr is not None:  # already CSR order (a model file's usual order)
+            return cls(
+                indptr=indptr,
+                indices=dst.astype(np.int32),
+                probs=prob.copy(),
+                labels={k: np.asarray(v, np.int64) for k, v in (labels or {}).items()},
+                init=int(init),
+            )
         m = sp.coo_matrix(
             (np.asarray(prob, np.float64), (np.asarray(src), np.asarray(dst))),
             shape=(n, n),

@@ -70,7 +70,7 @@ def _read_lines(path: str | os.PathLike) -> list[str]:
 def _number(path, lineno, text, kind):
     try:
         if kind is int:
-            if not re.fullmatch(r"\d+", text):
+            if not (text.isascii() and text.isdigit()):  # no sign, no blanks
                 raise ValueError
             return int(text)
         value = float(text)
@@ -505,6 +505,23 @@ def _windows(b: np.ndarray, lo: np.ndarray, width: int) -> np.ndarray:
     return rows[lo]
 
 
+_PAD = 64  # blanks after a body's bytes: windows up to this wide need no copy
+
+
+def _window_reader(b: np.ndarray):
+    """win(lo, width): `_windows(b, lo, width)` for an array b that ends with _PAD
+    blanks, from one strided view built here (each call is then one gather; a
+    view per call cost more than the gather on a small file)."""
+    rows = np.lib.stride_tricks.as_strided(
+        b, shape=(b.size - _PAD + 1, _PAD), strides=(1, 1), writeable=False
+    )
+
+    def win(lo: np.ndarray, width: int) -> np.ndarray:
+        return rows[lo, :width] if width <= _PAD else _windows(b, lo, width)
+
+    return win
+
+
 def _leading(mask: np.ndarray) -> np.ndarray:
     """How many leading entries of each row of a [n, w] bool array are True."""
     padded = np.zeros((mask.shape[0], mask.shape[1] + 1), bool)
@@ -523,13 +540,13 @@ def _lead2() -> np.ndarray:
 _LEAD2 = _lead2()
 
 
-def _skip(b: np.ndarray, pos: np.ndarray, stop: np.ndarray) -> np.ndarray:
+def _skip(win, pos: np.ndarray, stop: np.ndarray) -> np.ndarray:
     """pos moved forward (in place) past blanks, never past stop (two bytes a
-    step, looked up in a table)."""
+    step, looked up in a table; win a `_window_reader`)."""
     idx = np.arange(pos.size)
     while idx.size:
         at = pos[idx]
-        pair = np.ascontiguousarray(_windows(b, at, 2)).view("<u2").ravel()
+        pair = np.ascontiguousarray(win(at, 2)).view("<u2").ravel()
         n = np.minimum(_LEAD2[pair], stop[idx] - at)
         pos[idx] = at + n
         idx = idx[n == 2]
@@ -604,10 +621,17 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     if not body or not body.isascii() or b"//" in body or b"\0" in body:
         return None
     # A final newline as a sentinel, then blanks that windows may read past it.
-    b = np.frombuffer(body + b"\n" + b" " * 64, np.uint8)
+    b = np.frombuffer(body + b"\n" + b" " * _PAD, np.uint8)
+    win_at = _window_reader(b)
     nl = np.flatnonzero(b == 10)
     starts = np.concatenate([[0], nl[:-1] + 1])
-    first = _skip(b, starts, nl)  # first non-blank of each line
+    # The first non-blank of each line: the leading blanks of an 8-byte window,
+    # and a search further only from lines that start with 8 or more.
+    lead = _leading(_blank(win_at(starts, 8)))
+    first = starts + np.minimum(lead, nl - starts)
+    more = np.flatnonzero(lead == 8)
+    if more.size:
+        first[more] = _skip(win_at, first[more], nl[more])
     last = nl.copy()  # one past the last non-blank
     while True:
         back = (last > first) & _blank(b[last - 1])
@@ -618,11 +642,9 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
 
     def word(w: bytes) -> np.ndarray:  # the lines whose first token is w
         at = np.flatnonzero(head == w[0])
-        win = _windows(b, first[at], len(w) + 1)
-        ok = _blank(win[:, -1])
-        for k in range(1, len(w)):
-            ok &= win[:, k] == w[k]
-        return at[ok]
+        win = win_at(first[at], len(w) + 1)
+        ok = np.all(win[:, :-1] == np.frombuffer(w, np.uint8), axis=1)
+        return at[ok & _blank(win[:, -1])]
 
     state_at, action_at = word(b"state"), word(b"action")
     ti = np.flatnonzero(_digit(head))  # transition lines `N : p`
@@ -637,7 +659,7 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     # these), blanks, one value.
     t0, t1 = first[ti], last[ti]
     id_width = len(str(max(n_states - 1, 0)))  # the widest state id
-    win = _windows(b, t0, id_width + 4)
+    win = win_at(t0, id_width + 4)
     n_d = _leading(_digit(win))
     colon = _leading(win != 58)
     k = np.arange(win.shape[1])
@@ -654,12 +676,12 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     if dst is None:
         return None
     colon = t0 + colon
-    p0 = _skip(b, colon + 1, t1)
+    p0 = _skip(win_at, colon + 1, t1)
     if not np.all((p0 > colon + 1) & (p0 < t1)):
         return None
     # The probabilities, one row of bytes each padded with blanks, read by NumPy.
     n_p = t1 - p0
-    win = _windows(b, p0, int(n_p.max()) + 1)
+    win = win_at(p0, int(n_p.max()) + 1)
     inside = np.arange(win.shape[1]) < n_p[:, None]
     if np.any((win <= 32) & inside):
         return None  # a blank inside a probability: more than one value
@@ -670,14 +692,14 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
         return None
     # `state N [tail]`: ids by NumPy; tails (labels, rewards) once per distinct.
     s_end = last[state_at]
-    s0 = _skip(b, first[state_at] + 5, s_end)
-    win = _windows(b, s0, id_width + 1)
+    s0 = _skip(win_at, first[state_at] + 5, s_end)
+    win = win_at(s0, id_width + 1)
     n_d = np.minimum(_leading(_digit(win)), s_end - s0)
     ids = _integers(win, n_d)
     if ids is None:
         return None
     s1 = s0 + n_d
-    tail_at = _skip(b, s1.copy(), s_end)
+    tail_at = _skip(win_at, s1.copy(), s_end)
     if not np.all((s1 == s_end) | (tail_at > s1)) or ids.max() >= n_states:
         return None
     labels: dict[str, set[int]] = {}
@@ -685,7 +707,7 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     tailed = np.flatnonzero(tail_at < s_end)
     if tailed.size:
         lo, hi = tail_at[tailed], s_end[tailed]
-        uniq, inverse = np.unique(_tails(b, lo, hi), return_inverse=True)
+        uniq, inverse = np.unique(_tails(win_at, lo, hi), return_inverse=True)
         order = np.argsort(inverse, kind="stable")
         groups = np.split(ids[tailed][order], np.cumsum(np.bincount(inverse))[:-1])
         for text, members in zip(uniq, groups):
@@ -707,16 +729,57 @@ def _drn_body_bytes(body: bytes, model_at: int, n_states: int):
     return src, dst, prob, where, labels, rewards
 
 
-def _tails(b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The byte strings b[lo:hi] as one fixed-width bytes array."""
+def _tails(win_at, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The byte strings b[lo:hi] as one fixed-width bytes array (win_at a
+    `_window_reader` of b)."""
     n = hi - lo
-    win = _windows(b, lo, int(n.max()))
+    win = win_at(lo, int(n.max()))
     out = np.where(np.arange(win.shape[1]) < n[:, None], win, np.uint8(0))
     return out.view(f"S{win.shape[1]}").ravel()
 
 
 def _floats(selected: np.ndarray) -> np.ndarray | None:
-    """The whitespace-separated numbers in `selected` bytes (None: unreadable)."""
+    """The numbers of a [n, w] uint8 array, one per row padded with blanks (None:
+    unreadable), by NumPy's parser: on each distinct row once where the rows
+    repeat (a PRISM model's probabilities do: nand-20-3's 2 MB pieces hold
+    about 62,000 values of 180 distinct strings, read in 3.3 ms against 18 ms
+    for all of them), else on every row."""
+    distinct = _distinct_rows(selected)
+    if distinct is None:
+        return _parse_floats(selected)
+    first, inverse = distinct
+    values = _parse_floats(selected[first])
+    if values is None or values.size != first.size:
+        return None
+    return values[inverse]
+
+
+def _distinct_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(the index of one row per distinct row, each row's distinct number) of a
+    [n, w] uint8 array, or None where its rows do not repeat much (of its first
+    512, more than 128 distinct) or two distinct rows share a hash. Rows are
+    hashed eight bytes at a time and every row is checked equal, byte for
+    byte, to the one that stands for it."""
+    n, w = rows.shape
+    if n < 64:
+        return None
+    words = np.zeros((n, -(-w // 8) * 8), np.uint8)
+    words[:, :w] = rows
+    words = words.view(np.uint64)
+    h = words[:, 0].copy()
+    for j in range(1, words.shape[1]):
+        h = (h * np.uint64(0x100000001B3)) ^ words[:, j]
+    if np.unique(h[:512]).size > 128:
+        return None
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    if not np.array_equal(rows, rows[first][inverse]):
+        return None  # a collision: two different rows, one hash
+    return first, inverse
+
+
+def _parse_floats(selected: np.ndarray) -> np.ndarray | None:
+    """Every row's number, by NumPy's C parser (None: one it cannot read)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a value NumPy cannot read
         try:

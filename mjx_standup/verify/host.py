@@ -35,7 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from mjx_standup.verify.graph import prob01, reachable_from
+from mjx_standup.verify.graph import Graph, prob01, reachable_from
 
 DEFAULT_EPSILON = 1e-6
 EPS = np.finfo(np.float64).eps
@@ -117,24 +117,24 @@ def _direct(
     ones = np.ones(n)
     k, label = _components(a) if components is None else components
     small = np.bincount(label).max(initial=0) <= _SMALL_COMPONENT
-    if small and np.all(np.repeat(label, np.diff(a.indptr)) >= label[a.indices]):
+    row_label = np.repeat(label, np.diff(a.indptr))
+    if small and np.all(row_label >= label[a.indices]):
         perm = np.argsort(label, kind="stable")
         inv = np.empty(n, np.int64)
         inv[perm] = np.arange(n)
-        # I − A with rows and columns renumbered by inv, built in one go (the
-        # conversion sums a self-loop into the diagonal and sorts each row).
-        diag = np.arange(n)
-        rows = np.concatenate([inv[np.repeat(diag, np.diff(a.indptr))], diag])
-        cols = np.concatenate([inv[a.indices], diag])
-        vals = np.concatenate([-a.data, ones])
-        system = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
-        rhs = np.column_stack([c[perm], ones])
         if k == n:
-            how, xv = "triangular", spla.spsolve_triangular(system, rhs, lower=True)
+            how, xv = "triangular", _triangular(a, c, perm, inv)
         else:
+            # I − A with rows and columns renumbered by inv, built in one go (the
+            # conversion sums a self-loop into the diagonal and sorts each row).
+            diag = np.arange(n)
+            rows = np.concatenate([inv[np.repeat(diag, np.diff(a.indptr))], diag])
+            cols = np.concatenate([inv[a.indices], diag])
+            vals = np.concatenate([-a.data, ones])
+            system = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
             how = "block-lu"
-            lu = spla.splu(system.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0)
-            xv = lu.solve(rhs)
+            lu = spla.splu(system, permc_spec="NATURAL", diag_pivot_thresh=0.0)
+            xv = lu.solve(np.column_stack([c[perm], ones]))
         xv = xv[inv]
     else:
         how = "lu"
@@ -142,6 +142,33 @@ def _direct(
         xv = lu.solve(np.column_stack([c, ones]))
     x, v = np.ascontiguousarray(xv.T)
     return x, v, how
+
+
+def _triangular(a: sp.csr_matrix, c: np.ndarray, perm, inv) -> np.ndarray:
+    """[n, 2], in the order perm: the solution of (I − A) [x v] = [c 1] where
+    renumbering the states by inv (perm its inverse) puts every state's successors
+    in A before it, a self-loop aside, so that I − A is lower triangular. The rows
+    are scaled to a unit diagonal here and the matrix handed to SuperLU's
+    triangular solve as CSC, to be overwritten: the scaling `spsolve_triangular`
+    does otherwise (a sparse product) and its copies cost more than the
+    substitution on a model of a few thousand states."""
+    n = a.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(a.indptr))
+    loop = rows == a.indices
+    diag = 1.0 - np.bincount(rows[loop], weights=a.data[loop], minlength=n)
+    if not np.all(diag > 0):
+        raise np.linalg.LinAlgError("a self-loop of probability 1 in the block")
+    off = ~loop
+    # L = D⁻¹ (I − A) renumbered: −a_rs / d_r off the diagonal, 1 on it.
+    r = np.concatenate([inv[rows[off]], np.arange(n)])
+    col = np.concatenate([inv[a.indices[off]], np.arange(n)])
+    vals = np.concatenate([-a.data[off] / diag[rows[off]], np.ones(n)])
+    system = sp.csc_matrix((vals, (r, col)), shape=(n, n))
+    rhs = (np.column_stack([c, np.ones(n)]) / diag[:, None])[perm]
+    return spla.spsolve_triangular(
+        system, rhs, lower=True, overwrite_A=True, overwrite_b=True,
+        unit_diagonal=True,
+    )  # fmt: skip
 
 
 def _solve_block(a, c, epsilon, max_sweeps, clip=(0.0, 1.0)):
@@ -246,10 +273,12 @@ def _block(matrix: sp.csr_matrix, idx: np.ndarray, into: np.ndarray | None = Non
     return a, c
 
 
-def live_states(matrix: sp.csr_matrix, inits) -> np.ndarray:
+def live_states(matrix: sp.csr_matrix | Graph, inits) -> np.ndarray:
     """The states reachable from the initial states `inits` (ids): what every
-    property of a model is computed on (pass it as `live` to check several)."""
-    start = np.zeros(matrix.shape[0], bool)
+    property of a model is computed on (pass it as `live` to check several;
+    `matrix` may be its `graph.Graph`)."""
+    n = matrix.n if isinstance(matrix, Graph) else matrix.shape[0]
+    start = np.zeros(n, bool)
     start[np.asarray(inits, np.int64)] = True
     return reachable_from(matrix, start)
 
@@ -263,14 +292,16 @@ def until(
     epsilon: float = DEFAULT_EPSILON,
     max_sweeps: int = 100_000,
     live: np.ndarray | None = None,
+    graph: Graph | None = None,
 ) -> ReachResult:
     """P((¬avoid) U target), or P(F target) without `avoid`, from every state
-    reachable from `inits` (a list of state ids; `live`: their live_states,
-    where the caller has it)."""
+    reachable from `inits` (a list of state ids; `live`: their live_states, and
+    `graph` the matrix's Graph, where the caller has them)."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
-    live = live_states(matrix, inits) if live is None else live
-    no, yes = prob01(matrix, target, avoid=avoid)
+    graph = Graph(matrix) if graph is None else graph
+    live = live_states(graph, inits) if live is None else live
+    no, yes = prob01(graph, target, avoid=avoid)
     maybe = live & ~no & ~yes
     idx = np.flatnonzero(maybe)
     a, c = _block(matrix, idx, yes)
@@ -307,12 +338,14 @@ def bounded_until(
     avoid: np.ndarray | None = None,
     inits: np.ndarray,
     live: np.ndarray | None = None,
+    graph: Graph | None = None,
 ) -> ReachResult:
     """P((¬avoid) U≤k target): k mat-vecs; the bound is their rounding."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
     stop = target if avoid is None else target | np.asarray(avoid, bool)
-    live = live_states(matrix, inits) if live is None else live
+    if live is None:
+        live = live_states(matrix if graph is None else graph, inits)
     x = target.astype(np.float64)
     go = ~stop
     for _ in range(steps):
@@ -343,14 +376,16 @@ def reward_to_reach(
     epsilon: float = DEFAULT_EPSILON,
     max_sweeps: int = 100_000,
     live: np.ndarray | None = None,
+    graph: Graph | None = None,
 ) -> ReachResult:
     """Expected reward accumulated until the target is reached (state rewards
     earned in each state before leaving it, as Storm's R=? [F target]); +inf
     where P(F target) < 1. The bound is absolute, on the finite values."""
     t0 = time.perf_counter()
     target = np.asarray(target, bool)
-    live = live_states(matrix, inits) if live is None else live
-    _, finite = prob01(matrix, target)  # P(F target) = 1: a finite reward
+    graph = Graph(matrix) if graph is None else graph
+    live = live_states(graph, inits) if live is None else live
+    _, finite = prob01(graph, target)  # P(F target) = 1: a finite reward
     idx = np.flatnonzero(live & finite & ~target)
     a, _ = _block(matrix, idx)
     c = np.asarray(rewards, np.float64)[idx]

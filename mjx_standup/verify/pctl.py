@@ -177,11 +177,14 @@ def check(
     rewards: np.ndarray | None = None,
     matrix: sp.csr_matrix | None = None,
     live: np.ndarray | None = None,
+    graph: host.Graph | None = None,
 ) -> host.ReachResult:
     """The value of `prop` from every state reachable from `inits`, certified.
-    Checking several properties of one model, pass its `matrix` (dtmc.matrix())
-    and `live` (host.live_states of it and `inits`) to compute them once."""
+    Checking several properties of one model, pass its `matrix` (dtmc.matrix()),
+    `graph` (graph.Graph of it) and `live` (host.live_states of them and
+    `inits`) to compute them once."""
     m = dtmc.matrix() if matrix is None else matrix
+    graph = host.Graph(m) if graph is None else graph
     n = dtmc.n_states
     labels = dtmc.all_labels()
     right = states(prop.right, labels, n)
@@ -192,11 +195,11 @@ def check(
                 "--rewards FILE for a .tra model)"
             )
         return host.reward_to_reach(
-            m, right, rewards, inits=inits, epsilon=epsilon, live=live
+            m, right, rewards, inits=inits, epsilon=epsilon, live=live, graph=graph
         )
     if prop.op == "G":
         target = ~right
-        res = _until(m, target, None, prop.steps, inits, epsilon, live)
+        res = _until(m, target, None, prop.steps, inits, epsilon, live, graph)
         return host.ReachResult(
             values=1.0 - res.values,
             lower=1.0 - res.upper,
@@ -208,12 +211,20 @@ def check(
             seconds=res.seconds,
         )
     avoid = None if prop.left is None else ~states(prop.left, labels, n)
-    return _until(m, right, avoid, prop.steps, inits, epsilon, live)
+    return _until(m, right, avoid, prop.steps, inits, epsilon, live, graph)
 
 
-def _until(m, target, avoid, steps, inits, epsilon, live):
+def _until(m, target, avoid, steps, inits, epsilon, live, graph):
     if steps is None:
         return host.until(
-            m, target, avoid=avoid, inits=inits, epsilon=epsilon, live=live
+            m,
+            target,
+            avoid=avoid,
+            inits=inits,
+            epsilon=epsilon,
+            live=live,
+            graph=graph,
         )
-    return host.bounded_until(m, target, steps, avoid=avoid, inits=inits, live=live)
+    return host.bounded_until(
+        m, target, steps, avoid=avoid, inits=inits, live=live, graph=graph
+    )
