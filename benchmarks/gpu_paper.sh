@@ -26,6 +26,9 @@
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
+#   bash benchmarks/gpu_paper.sh matvec  # the repair sweep's mat-vec in four
+#                                    # layouts (benchmarks/matvec_layouts.py),
+#                                    # then 9 scenarios' batched check + repair
 #   bash benchmarks/gpu_paper.sh timestep # the paper pipe and a learning batch
 #                                    # at 5 ms and 2 ms physics steps (MuJoCo C),
 #                                    # the stand-up on 1,024 robots at both
@@ -326,6 +329,14 @@ verify)
   stage sweepverify$n $LIMIT python3 -m benchmarks.bench_sweep_verify \
     --states 54268 --scenarios $n --one-by-one 1 --out runs/gpu/sweep_verify_$n.json
   ;;
+matvec)
+  # Issue 12, item 4: the repair sweep's mat-vec in four layouts at paper size
+  # (9 models under vmap), then the batched check + repair of 9 scenarios.
+  stage matvec 150 python3 -m benchmarks.matvec_layouts --out runs/gpu/matvec_layouts.json
+  cp runs/gpu/matvec_layouts.json "$OUT/" 2>/dev/null
+  stage sweepverify9 $LIMIT python3 -m benchmarks.bench_sweep_verify \
+    --states 54268 --scenarios 9 --one-by-one 0 --out runs/gpu/sweep_verify_9.json
+  ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then
     log "no learned run on this machine: learning a short one first"
@@ -405,7 +416,7 @@ short)
     --robots 1024 --threads 16 --out runs/gpu/reliability.json
   ;;
 *)
-  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1, paper, hybrid, timestep or verify)"
+  log "unknown stage list: $1 (learn, sweep, bench, short, standup, levers, profile, stream, stream1, paper, hybrid, timestep, verify or matvec)"
   exit 2
   ;;
 esac
