@@ -403,3 +403,26 @@ def test_rows_that_share_a_hash_are_not_taken_for_one():
     assert X._distinct_rows(rows) is None
     same = np.stack([r1] * 80)
     assert X._distinct_rows(same)[0].size == 1
+
+
+def test_drn_byte_reader_past_its_window_width_equals_the_line_reader(tmp_path):
+    """Probabilities, labels and leading blanks longer than the reader's 64-byte
+    windows (a long-hand 0.5, a 92-character label, 70 blanks): the same as the
+    line reader."""
+    n = 100
+    rng = np.random.default_rng(0)
+    src = np.repeat(np.arange(n), 2)
+    label = "a_very_long_label_name_" * 4
+    d = Dtmc.from_coo(
+        n, src, rng.integers(0, n, src.size), np.full(src.size, 0.5),
+        labels={label: np.array([3, 7])}, init=0,
+    )  # fmt: skip
+    path = tmp_path / "m.drn"
+    write_drn(path, d)
+    text = path.read_text().replace(": 0.5\n", ": 0.5" + "0" * 70 + "\n", 7)
+    path.write_text(text.replace("\t\t", "\t\t" + " " * 70, 5))
+    fast, slow = _both_readers(path)
+    assert fast is not None
+    for a, b in zip(fast[:4], slow[:4]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert fast[4] == slow[4] and set(fast[4][label]) == {3, 7}
