@@ -117,8 +117,7 @@ def _direct(
     ones = np.ones(n)
     k, label = _components(a) if components is None else components
     small = np.bincount(label).max(initial=0) <= _SMALL_COMPONENT
-    row_label = np.repeat(label, np.diff(a.indptr))
-    if small and np.all(row_label >= label[a.indices]):
+    if small and np.all(np.repeat(label, np.diff(a.indptr)) >= label[a.indices]):
         perm = np.argsort(label, kind="stable")
         inv = np.empty(n, np.int64)
         inv[perm] = np.arange(n)
