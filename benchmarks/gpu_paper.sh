@@ -332,8 +332,10 @@ verify)
 matvec)
   # Issue 12, item 4: the repair sweep's mat-vec in four layouts at paper size
   # (9 models under vmap), then the batched check + repair of 9 scenarios.
-  stage matvec 150 python3 -m benchmarks.matvec_layouts --out runs/gpu/matvec_layouts.json
-  cp runs/gpu/matvec_layouts.json "$OUT/" 2>/dev/null
+  stage matvec 120 python3 -m benchmarks.matvec_layouts --out runs/gpu/matvec_layouts.json
+  stage matvecpipe 150 python3 -m benchmarks.matvec_layouts --pipe \
+    --out runs/gpu/matvec_layouts_pipe.json
+  cp runs/gpu/matvec_layouts*.json "$OUT/" 2>/dev/null
   stage sweepverify9 $LIMIT python3 -m benchmarks.bench_sweep_verify \
     --states 54268 --scenarios 9 --one-by-one 0 --out runs/gpu/sweep_verify_9.json
   ;;

@@ -6,12 +6,16 @@ gathered and summed along the row, the rest by `segment_sum`). A random
 row-stochastic-like matrix of the paper model's size (54,268 states, about 1.8M
 entries per model, row lengths log-normal), `--models` of them under `jax.vmap`
 as `repair_many` batches them, `--sweeps` sweeps of both bounds in a `fori_loop`.
+`--pipe` takes instead the operator repair iterates on: the entries of the
+synthetic pipe-shaped learned model (`benchmarks.pipe_dtmc`, self-loops 20 as in
+the sweep benchmarks) under its σ, one per (choice, successor), rows by state.
 
 On the H100 (2026-12-22) the [n, 2] form made the batched repair 3.1x slower
 than one `segment_sum` per bound, where on the 2-core CPU it was 1.5x faster
 (BENCHMARKS.md): the layout is the device's to decide, by measurement.
 
     python -m benchmarks.matvec_layouts --out matvec.json
+    python -m benchmarks.matvec_layouts --pipe --out matvec_pipe.json
     python -m benchmarks.matvec_layouts --states 3000 --models 2 --sweeps 5  # a CPU
 """
 
@@ -36,6 +40,18 @@ def random_matrix(n: int, seed: int = 0):
     vals = rng.random(rows.size)
     vals /= np.bincount(rows, vals)[rows] * 1.01
     return rows, cols, vals, lens
+
+
+def pipe_operator(n: int, seed: int = 0):
+    """(rows, cols, vals, lengths) of repair's entry operator on the synthetic
+    pipe model of n states: P(s' | s, a) · σ(s, a) per entry, rows sorted."""
+    from benchmarks.pipe_dtmc import pipe_model
+
+    model, weights, _ = pipe_model(n, seed=seed, self_loop=20)
+    rows = model.choice_state[model.entry_choice].astype(np.int32)
+    vals = weights[model.entry_choice] * model.entry_prob
+    lens = np.bincount(rows, minlength=model.n_states)
+    return rows, model.entry_next.astype(np.int32), vals, lens
 
 
 def ell(rows, cols, vals, lens, n, width):
@@ -107,11 +123,18 @@ def main(argv=None):
     ap.add_argument("--sweeps", type=int, default=100)
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--pipe", action="store_true", help="repair's operator on the pipe model"
+    )
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # verify/ iterates in float64
-    n, b = args.states, args.models
-    rows, cols, vals, lens = random_matrix(n)
+    b = args.models
+    if args.pipe:
+        rows, cols, vals, lens = pipe_operator(args.states)
+    else:
+        rows, cols, vals, lens = random_matrix(args.states)
+    n = lens.size
 
     def batch(*arrays):
         return [jnp.asarray(np.broadcast_to(a, (b, *a.shape)).copy()) for a in arrays]
@@ -126,6 +149,7 @@ def main(argv=None):
         device=str(jax.devices()[0]),
         jax=jax.__version__,
         states=n,
+        matrix="pipe model under σ" if args.pipe else "random",
         models=b,
         entries_per_model=int(rows.size),
         longest_row=int(lens.max()),
