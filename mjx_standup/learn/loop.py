@@ -379,7 +379,7 @@ class Handoff(NamedTuple):
 
 @functools.lru_cache(maxsize=8)
 def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
-               mesh=None, tail: int = 0):  # fmt: skip
+               mesh=None):  # fmt: skip
     """Jitted, same arguments and `Episodes` record as `_episode_fn`, with no
     lockstep: `slots` robots (per device) play the B episodes, one control period
     (`StandupEnv.advance`) per loop iteration. A robot whose action has ended
@@ -391,13 +391,16 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
     Every episode depends only on its own key, params and the action table, as
     in `_episode_fn`, so both programs give the same record (tested).
 
-    With `tail` > 0 the program returns (record, `Handoff`): once every episode
-    has started and at most `tail` robots (per device) still play, each of them
-    stops at the end of its current action, its episode unfinished, and the loop
-    ends when all have; their records hold the steps played so far. An iteration
-    costs the same for 2,048 robots whether all of them or a few still play, so
-    a batch's last long episodes (the 30-action cap) would otherwise keep the
-    whole program running for them."""
+    The program returns (record, `Handoff`), and takes `tail` (an int32 operand,
+    so that one compiled program serves every tail): with `tail` > 0, once every
+    episode has started and at most `tail` robots (per device) still play, each
+    of them stops at the end of its current action, its episode unfinished, and
+    the loop ends when all have; their records hold the steps played so far. An
+    iteration costs the same for 2,048 robots whether all of them or a few still
+    play, so a batch's last long episodes (the 30-action cap) would otherwise keep
+    the whole program running for them. With `tail` 0 no robot is ever parked
+    (one is only when its episode goes on while none plays, which cannot be) and
+    the Handoff says so."""
     reset = jax.vmap(env.reset)
     begin = jax.vmap(env.begin)
     advance = jax.vmap(env.advance)
@@ -405,7 +408,7 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
     instant = jax.vmap(env.instant)
 
     def run(keys, values, group, epsilon, sample_mode, start_mode, action_decay,
-            table, grid, params):  # fmt: skip
+            table, grid, params, tail):  # fmt: skip
         k_reset, k_act, start = _streams(keys, start_mode)
         n = keys.shape[0]  # this device's episodes
         k = min(slots, n)
@@ -477,16 +480,13 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
             # Every robot whose action ended (and episode goes on) acts again,
             # but in the tail (`tail`) it stops there instead.
             go = (over & ~finished) | take
-            if tail:
-                handing = (next_ep >= n) & (jnp.sum(busy) <= tail)
-                park = go & ~take & handing
-                go, busy, parked = go & ~park, busy & ~park, parked | park
+            handing = (next_ep >= n) & (jnp.sum(busy) <= tail)
+            park = go & ~take & handing
+            go, busy, parked = go & ~park, busy & ~park, parked | park
             state, move, a, skip = decide(go, state, move, a, skip, ep, sid, t)
             return state, move, a, skip, sid, t, ep, busy, next_ep, parked, rec
 
         carry = jax.lax.while_loop(lambda c: jnp.any(c[7]), body, carry)
-        if not tail:
-            return carry[-1]
         state, _, _, _, sid, t, ep, _, _, parked, rec = carry
         d = state.data
         return rec, Handoff(
@@ -495,10 +495,8 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
         )  # fmt: skip
 
     robots, shared = P(shard.AXIS), P()
-    in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots,)
-    out_specs = P(None, shard.AXIS)
-    if tail:
-        out_specs = (out_specs, P(shard.AXIS))
+    in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots, shared)
+    out_specs = (P(None, shard.AXIS), P(shard.AXIS))
     return shard.program(rb.full_precision(run), mesh, in_specs, out_specs)
 
 
@@ -578,7 +576,7 @@ def _play_mjx(env, keys, values, group, params, table, grid, eps, max_steps,
     else:
         per_device = _slots_per_device(size, slots)
         tail_n = math.ceil(tail * per_device)
-        fn = _stream_fn(env, max_steps, rewards, per_device, shard.mesh(), tail_n)
+        fn = _stream_fn(env, max_steps, rewards, per_device, shard.mesh())
     group = jnp.asarray(group, jnp.int32)
     scalars = (jnp.int32(sample_mode), jnp.int32(start_mode), jnp.float32(action_decay))
     shared = shard.put_replicated((values, table, grid))
@@ -587,10 +585,12 @@ def _play_mjx(env, keys, values, group, params, table, grid, eps, max_steps,
         idx = jnp.minimum(jnp.arange(lo, lo + size), batch - 1)  # pad: repeat last
         p = jax.tree_util.tree_map(lambda x, i=idx: x[i], params)
         k, g, e, p = shard.put_batch((keys[idx], group[idx], eps[idx], p))
-        out = fn(k, shared[0], g, e, *scalars, *shared[1:], p)
-        if tail_n:
-            out, h = out
-            handed.append((lo, size, h))
+        if lockstep:
+            out = fn(k, shared[0], g, e, *scalars, *shared[1:], p)
+        else:
+            out, h = fn(k, shared[0], g, e, *scalars, *shared[1:], p, jnp.int32(tail_n))
+            if tail_n:
+                handed.append((lo, size, h))
         parts.append(out)
     if len(parts) == 1 and size == batch:
         rec = Episodes(*parts[0])
