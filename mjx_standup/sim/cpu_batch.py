@@ -295,7 +295,7 @@ class CpuEnv:
 
 
 # 128 of 2,048 MJX robots: on an H100 host it took the capped batches' MJX half
-# from 13.2 to 7.0 s (BENCHMARKS.md, 2026-12-22, "The MJX half's tail").
+# from 13.5 to 7.0 s (BENCHMARKS.md, 2026-12-22, "The MJX half's tail").
 TAIL_DEFAULT = 0.0625
 
 

@@ -175,8 +175,9 @@ def check_file(
     try:
         if method in ("auto", "host"):
             inits = dtmc.inits
-            m = dtmc.matrix()  # shared by the properties, as its graph and
-            graph = host.Graph(m)  # the live states
+            # The matrix, its graph and the live states, shared by the properties.
+            m = dtmc.matrix()
+            graph = host.Graph(m)
             live = host.live_states(graph, inits)
             results = [
                 pctl.check(

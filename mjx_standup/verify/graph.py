@@ -7,6 +7,8 @@ properties of a model; the functions take it or the matrix itself.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
@@ -15,19 +17,24 @@ import scipy.sparse.csgraph as csgraph
 class Graph:
     """The edges with P > 0 of a DTMC's CSR matrix: forward (row → column) and
     backward (column → row), as CSR arrays, and each backward edge's row, for
-    breadth-first searches either way."""
+    breadth-first searches either way (the backward ones built on first use:
+    a forward search alone does not need them)."""
 
     def __init__(self, matrix: sp.csr_matrix):
         m = matrix.tocsr()
-        self.n = n = m.shape[0]
+        self.n = m.shape[0]
         if not np.all(m.data > 0):  # explicit zeros are not edges
             m = m.copy()
             m.data = (m.data > 0).astype(np.float64)
             m.eliminate_zeros()
+        self._pattern = m
         self.indptr, self.indices = m.indptr, m.indices
-        back = m.T.tocsr()  # SciPy's transpose: a counting sort, O(edges)
-        self.back_indices = back.indices
-        self.back_row = np.repeat(np.arange(n), np.diff(back.indptr))
+
+    @functools.cached_property
+    def back(self) -> tuple[np.ndarray, np.ndarray]:
+        """(each backward edge's column, its row), rows sorted."""
+        back = self._pattern.T.tocsr()  # SciPy's transpose: a counting sort
+        return back.indices, np.repeat(np.arange(self.n), np.diff(back.indptr))
 
 
 def _indptr(rows: np.ndarray, n: int) -> np.ndarray:
@@ -74,8 +81,9 @@ def prob01(matrix, target: np.ndarray, avoid=None):
     target = np.asarray(target, bool)
     stop = target if avoid is None else target | np.asarray(avoid, bool)
     # Backward edges, less those leaving a target (or avoided) state: absorbing.
-    keep = ~stop[g.back_indices]
-    indptr, indices = _indptr(g.back_row[keep], g.n), g.back_indices[keep]
+    back_indices, back_row = g.back
+    keep = ~stop[back_indices]
+    indptr, indices = _indptr(back_row[keep], g.n), back_indices[keep]
     no = ~_search(indptr, indices, target)
     # States that can reach `no` while avoiding the target are not prob-1.
     yes = ~_search(indptr, indices, no)
