@@ -32,11 +32,14 @@ from mjx_standup import files
 from mjx_standup.learn import counts as M
 from mjx_standup.learn.run import ACTIONS
 from mjx_standup.monitor.loop import readings_many
+from mjx_standup.verify import reach as R
 from mjx_standup.verify.device import device_model
 from mjx_standup.verify.dtmc import build_choice_model
+from mjx_standup.verify.reach import LAYOUTS
 from mjx_standup.verify.repair import repair, repair_many
 
 PRECISION = 1e-6
+PARTS: list[dict] = []  # each batched run's parts: models, readings, repairs
 
 
 def _table(counts):
@@ -58,9 +61,11 @@ def one_by_one(scenarios, options):
     return out
 
 
-def batched(scenarios, options):
+def batched(scenarios, options, layout="ell"):
     """Every scenario's model built on the device; readings, repairs and
-    readings as batched programs."""
+    readings as batched programs, their mat-vecs in `layout`. Its parts' times
+    go to PARTS."""
+    t_build = time.perf_counter()
     with jax.enable_x64(True):
         models = [
             device_model(
@@ -76,13 +81,57 @@ def batched(scenarios, options):
             for policy, t, special in scenarios
         ]
     precisions = [PRECISION] * len(models)
-    before = readings_many(models, [m.w for m in models], precisions)
-    reps = repair_many(models, [m.w for m in models], options=options)
-    after = readings_many(models, [r.weights for r in reps], precisions)
+    t = [time.perf_counter()]
+    STAGES.clear()
+    before = readings_many(models, [m.w for m in models], precisions, layout)
+    t.append(time.perf_counter())
+    stages_before = dict(STAGES)
+    reps = repair_many(models, [m.w for m in models], options=options, layout=layout)
+    t.append(time.perf_counter())
+    after = readings_many(models, [r.weights for r in reps], precisions, layout)
+    t.append(time.perf_counter())
+    parts = dict(
+        models_s=t[0] - t_build,
+        readings_before_s=t[1] - t[0],
+        repairs_s=t[2] - t[1],
+        readings_after_s=t[3] - t[2],
+    )
+    if stages_before:
+        parts["stages_before"] = stages_before
+        parts["stages_after"] = {
+            k: v - stages_before.get(k, 0) for k, v in STAGES.items()
+        }
+    PARTS.append(parts)
     return [
         (b[0], a[0], r, m.dense_policy(r.weights, 730))
         for b, a, r, m in zip(before, after, reps, models)
     ]
+
+
+STAGES: dict[str, float] = {}  # --stages: seconds per verify stage, this run
+
+
+def time_stages() -> None:
+    """Wrap the readings' device stages (graph precomputation, layout, the
+    interval, Krylov and certificate grids, the host's direct solve) so that
+    each run's PARTS say where the readings' time went (each stage synchronised:
+    a little slower than without)."""
+    from mjx_standup.verify import device as D
+    from mjx_standup.verify import reach as R
+
+    def wrap(name, f):
+        def timed(*a, **k):
+            t = time.perf_counter()
+            out = jax.block_until_ready(f(*a, **k))
+            STAGES[name] = STAGES.get(name, 0.0) + time.perf_counter() - t
+            return out
+
+        return timed
+
+    for mod, name in [(R, "_refine_grid"), (R, "_krylov_grid"), (R, "_certify_grid"),
+                      (D, "_prob01_grid"), (D, "_direct_candidate"),
+                      (D, "batch_operator")]:  # fmt: skip
+        setattr(mod, name, wrap(name.strip("_"), getattr(mod, name)))
 
 
 def _same(x, y) -> bool:
@@ -99,7 +148,27 @@ def _same(x, y) -> bool:
 def main(argv=None):
     ap = scenario_arguments(__doc__.splitlines()[0])
     ap.add_argument("--distinct", type=int, default=3)
+    ap.add_argument(
+        "--layout",
+        nargs="+",
+        choices=LAYOUTS,
+        default=["ell"],
+        help="the batched path's mat-vec layouts, each timed (first and warm)",
+    )
+    ap.add_argument(
+        "--stages", action="store_true", help="time the readings' stages (PARTS)"
+    )
+    ap.add_argument(
+        "--spill-cost",
+        type=float,
+        nargs="+",
+        default=[],
+        help="also run the ELL layout with verify.reach.SPILL_COST set to each "
+        "(the width it picks: each variant's `ell_shape` in the JSON)",
+    )
     args = ap.parse_args(argv)
+    if args.stages:
+        time_stages()
     t0 = time.perf_counter()
     distinct = []
     for g in range(min(args.distinct, args.scenarios)):
@@ -113,10 +182,15 @@ def main(argv=None):
     print(f"{len(distinct)} learned runs of {args.states} states made in "
           f"{build_s:.1f} s", flush=True)  # fmt: skip
     k = args.scenarios if args.one_by_one is None else args.one_by_one
+    # The first layout's times are the row's `batched_*` (the target's number);
+    # each other layout's are `batched_<layout>_*`, its results compared.
     runs = [("batched", "first"), ("batched", "warm")]
+    for lay in args.layout[1:] + [f"c{c:g}" for c in args.spill_cost]:
+        runs += [(f"batched_{lay}", "first"), (f"batched_{lay}", "warm")]
     if k:
         runs += [("one_by_one", "first"), ("one_by_one", "warm")]
     times, results = {}, {}
+    spill_cost = R.SPILL_COST
     row = dict(
         date=time.strftime("%Y-%m-%d"),
         machine=platform.node(),
@@ -129,6 +203,10 @@ def main(argv=None):
         one_by_one=k,
         make_s=build_s,
         target_per_scenario_s=1.0,
+        layouts=args.layout,
+        spill_cost=spill_cost,
+        spill_costs=args.spill_cost,
+        ell_shape=_shapes(scenarios, [spill_cost, *args.spill_cost]),
     )
     # Batched first (the number the target is about), then the host's one by
     # one; the JSON is rewritten after each run, so a call cut short keeps what
@@ -136,7 +214,13 @@ def main(argv=None):
     for name, call in runs:
         t = time.perf_counter()
         if name == "batched":
-            results[name] = batched(scenarios, options)
+            results[name] = batched(scenarios, options, args.layout[0])
+        elif name.startswith("batched_c"):  # the ELL layout at a spill cost
+            R.SPILL_COST = float(name[len("batched_c") :])
+            results[name] = batched(scenarios, options, "ell")
+            R.SPILL_COST = spill_cost
+        elif name.startswith("batched_"):
+            results[name] = batched(scenarios, options, name.split("_", 1)[1])
         else:
             results[name] = one_by_one(scenarios[:k], options[:k])
         times[f"{name}_{call}_s"] = time.perf_counter() - t
@@ -147,6 +231,24 @@ def main(argv=None):
     print(json.dumps(row))
 
 
+def _shapes(scenarios, costs) -> dict:
+    """The (width, spill) `ell_shape` picks for the scenarios' entries (their
+    rows' lengths from the host's model) at each spill cost."""
+    lengths = []
+    for policy, table, special in scenarios[:3]:
+        m, _ = build_choice_model(policy, table.arrays(), special, actions=ACTIONS)
+        lengths.append(
+            np.bincount(m.choice_state[m.entry_choice], minlength=m.n_states)
+        )
+    n_pad = R._bucket(max(x.size for x in lengths) + 1)
+    out = {}
+    for c in costs:
+        R.SPILL_COST, keep = c, R.SPILL_COST
+        out[f"{c:g}"] = R.ell_shape(lengths, n_pad)
+        R.SPILL_COST = keep
+    return out
+
+
 def _summary(results, times, scenarios, k) -> dict:
     """The row's results and times so far (batched always ran first)."""
     batch = results["batched"]
@@ -155,7 +257,23 @@ def _summary(results, times, scenarios, k) -> dict:
     def per(key, n):  # seconds per scenario of a run, None where it did not run
         return times[key] / n if key in times else None
 
+    others = {
+        f"same_results_{name.split('_', 1)[1]}": all(
+            _same(a, b) for a, b in zip(res, batch)
+        )
+        for name, res in results.items()
+        if name.startswith("batched_")
+    }
+    per_layout = {
+        f"per_scenario_{key}": per(key, scenarios)
+        for key in times
+        if key.startswith("batched_") and key.count("_") == 3
+    }
     return dict(
+        **others,
+        **per_layout,
+        parts=PARTS,
+        work=[r[2].work for r in batch],
         sweeps=[r[2].sweeps for r in batch],
         reasons=[r[2].reason for r in batch],
         total_before=[r[0]["total"] for r in batch],

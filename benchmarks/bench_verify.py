@@ -57,7 +57,8 @@ def device_solve_time(dtmc, target, repeat):
         yes_d = jnp.asarray(op.pad(yes, False)[None, None])
         x0 = jnp.zeros((1, 1, op.n_pad))
         v0 = jnp.ones((1, 1, op.n_pad))
-        args = (op.rows[None], op.cols[None], op.vals[None], maybe, yes_d)
+        coo = R.Coo(op.rows[None], op.cols[None], op.vals[None])
+        args = (R.batch_operator(coo, op.n_pad), maybe, yes_d)
 
         def run():
             x, v = R._krylov_grid(*args, x0, v0, 1e-13, 2000)

@@ -26,9 +26,10 @@
 #   bash benchmarks/gpu_paper.sh verify  # a sweep iteration's check and repair, from
 #                                    # the counts, batched and one by one, paper
 #                                    # size (issue 12, item 4)
-#   bash benchmarks/gpu_paper.sh matvec  # the repair sweep's mat-vec in four
-#                                    # layouts (benchmarks/matvec_layouts.py),
-#                                    # then 9 scenarios' batched check + repair
+#   bash benchmarks/gpu_paper.sh matvec  # 9 scenarios' batched check + repair in
+#                                    # the ELL and COO layouts, then the repair
+#                                    # sweep's mat-vec in four layouts
+#                                    # (benchmarks/matvec_layouts.py)
 #   bash benchmarks/gpu_paper.sh timestep # the paper pipe and a learning batch
 #                                    # at 5 ms and 2 ms physics steps (MuJoCo C),
 #                                    # the stand-up on 1,024 robots at both
@@ -330,14 +331,16 @@ verify)
     --states 54268 --scenarios $n --one-by-one 1 --out runs/gpu/sweep_verify_$n.json
   ;;
 matvec)
-  # Issue 12, item 4: the repair sweep's mat-vec in four layouts at paper size
-  # (9 models under vmap), then the batched check + repair of 9 scenarios.
+  # Issue 12, item 4: the batched check + repair of 9 scenarios at paper size
+  # in the ELL layout (verify's default) and in COO (the A/B), then the repair
+  # sweep's mat-vec in four layouts (9 models under vmap).
+  stage sweepverify9 330 python3 -m benchmarks.bench_sweep_verify \
+    --states 54268 --scenarios 9 --one-by-one 0 --layout ell coo \
+    --out runs/gpu/sweep_verify_9.json
   stage matvec 120 python3 -m benchmarks.matvec_layouts --out runs/gpu/matvec_layouts.json
   stage matvecpipe 150 python3 -m benchmarks.matvec_layouts --pipe \
     --out runs/gpu/matvec_layouts_pipe.json
   cp runs/gpu/matvec_layouts*.json "$OUT/" 2>/dev/null
-  stage sweepverify9 $LIMIT python3 -m benchmarks.bench_sweep_verify \
-    --states 54268 --scenarios 9 --one-by-one 0 --out runs/gpu/sweep_verify_9.json
   ;;
 sweep)
   if [ ! -f runs/gpu/learn/q.npy ]; then

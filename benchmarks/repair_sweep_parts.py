@@ -67,21 +67,20 @@ def main(argv=None) -> dict:
     pm = R._Padded(cs, ec, en, ep, sizes[0], sizes[1])
     n = sizes[0]
 
-    def system(wv):
-        return pm.cs[pm.ec], wv[pm.ec] * pm.ep
+    def system(wv):  # the COO operator of weights wv (as repair's `_solve`)
+        return R.Coo(pm.cs[pm.ec], pm.en, wv[pm.ec] * pm.ep)
 
     @jax.jit
     def quick(wv):
-        rows, vals = system(wv)
         yesf = yes.astype(jnp.float64)
         hi = jnp.where(maybe, 1.0, yesf)
-        return refine(rows, pm.en, vals, maybe, yes, yesf, hi, EPSILON, QUICK_SWEEPS)
+        return refine(system(wv), maybe, yes, yesf, hi, EPSILON, QUICK_SWEEPS)
 
     @jax.jit
     def krylov(wv, x0, v0):
-        rows, vals = system(wv)
-        x, v = krylov_candidate(rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, 2000)
-        return (x, v, *certify(rows, pm.en, vals, maybe, yes, x, v))
+        op = system(wv)
+        x, v = krylov_candidate(op, maybe, yes, x0, v0, 1e-13, 2000)
+        return (x, v, *certify(op, maybe, yes, x, v))
 
     row = dict(
         date=time.strftime("%Y-%m-%d"),
@@ -106,10 +105,10 @@ def main(argv=None) -> dict:
     row["quick_next_w_s"], row["quick_next_w_sweeps"] = t, int(k1)
 
     # The warm start: the new policy's Jacobi operator from the old solution.
-    rows, vals = system(w1)
-    off, out = leaving(rows, pm.en, vals, n)
-    F = jax.jit(lambda y: jacobi(rows, pm.en, off, out, maybe, yes, y))
-    cert = jax.jit(lambda y, s: certify(rows, pm.en, vals, maybe, yes, y, s))
+    op1 = system(w1)
+    off, out = leaving(op1, n)
+    F = jax.jit(lambda y: jacobi(off, out, maybe, yes, y))
+    cert = jax.jit(lambda y, s: certify(op1, maybe, yes, y, s))
     y, trail = x_mid, []
     for k in range(64):
         if k % 4 == 0:

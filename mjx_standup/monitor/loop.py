@@ -76,9 +76,10 @@ def readings(model, weights, precision):
     return readings_many([model], [weights], [precision])[0]
 
 
-def readings_many(models, weights, precisions):
+def readings_many(models, weights, precisions, layout="ell"):
     """`readings` of several models (ChoiceModels, or DeviceModels: read on the
-    device), as batched programs (one per precision)."""
+    device), as batched programs (one per precision); `layout`: the mat-vec's
+    (`verify.reach.LAYOUTS`)."""
     out = [None] * len(models)
     for p in sorted(set(precisions)):
         which = [i for i, q in enumerate(precisions) if q == p]
@@ -89,6 +90,7 @@ def readings_many(models, weights, precisions):
                 OUTCOMES,
                 unsafe=UNSAFE_LABELS,
                 epsilon=p,
+                layout=layout,
             )
         else:
             res = reach_labels_many(
@@ -96,6 +98,7 @@ def readings_many(models, weights, precisions):
                 labels=OUTCOMES,
                 unsafe=UNSAFE_LABELS,
                 epsilon=p,
+                layout=layout,
             )
         for i, r in zip(which, res):
             m = models[i]

@@ -46,11 +46,13 @@ from mjx_standup.verify.dtmc import (
 )
 from mjx_standup.verify.host import DEFAULT_EPSILON, ReachResult
 from mjx_standup.verify.reach import (
+    Coo,
     _bucket,
     _check_options,
     _direct_candidate,
     _grid,
     _solve_problems,
+    batch_operator,
 )
 
 
@@ -429,11 +431,13 @@ def reach_labels_device(
     method: str = "auto",
     max_iter: int = 1_000_000,
     krylov_maxiter: int = 2000,
+    layout: str = "ell",
 ) -> list[dict[str, ReachResult]]:
     """P(F label) for each of `labels` and `total` over `unsafe`, for every
     DeviceModel under its weights ([n_choices] or [c_pad]), as
     `reach.reach_labels_many` gives them for the models' DTMCs: padded to common
-    sizes, graph precomputation and every certified stage on the device."""
+    sizes, graph precomputation and every certified stage on the device
+    (`layout`: the mat-vec's, as in `reach.reach_many`)."""
     _check_options(method, epsilon)
     t0 = time.perf_counter()
     models = list(models)
@@ -464,8 +468,10 @@ def reach_labels_device(
         n = models[g].n_states
         return _direct_candidate(matrices[g], maybe[g, i, :n], yes[g, i, :n])
 
+    with jax.enable_x64(True):
+        op = batch_operator(Coo(*args), sizes[0], layout)
     results = _solve_problems(
-        args,
+        op,
         maybe,
         yes,
         [m.n_states for m in models],

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import inspect
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 
 import jax
@@ -45,18 +45,24 @@ from mjx_standup.verify.device import DeviceModel, graph_sets
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel
 from mjx_standup.verify.reach import (
     DEFAULT_EPSILON,
+    LAYOUTS,
     QUICK_SWEEPS,
+    Coo,
     _bucket,
+    batch_shape,
     certify,
+    ell_index,
     krylov_candidate,
     prob01,
     reach,
     refine,
+    to_ell,
 )
 
 PAPER_DELTAS = (0.2, 0.1, 0.05, 0.01)
 TOTAL_DELTA = 1e-6
 STOP_REASONS = ("running", "bound", "schedule", "max_sweeps")
+WORK = ("quick_sweeps", "krylov_solves", "refine_sweeps")
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,9 @@ class RepairResult:
     sweeps: int
     bound_reached: bool
     seconds: float
+    # The solves' work over the whole repair (`WORK`): interval-iteration sweeps
+    # of the short first try, Krylov solves, and sweeps refining their result.
+    work: dict = field(default_factory=dict)
 
     @property
     def before(self) -> float:
@@ -118,52 +127,49 @@ def _sizes(model: ChoiceModel | DeviceModel) -> tuple[int, int, int]:
     )
 
 
-def _solve(pm, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter, batched):
+def _solve(
+    pm, index, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter, batched
+):
     """Certified x for policy weights w, as `reach(method="auto")` does it: a short
     interval iteration from (0, 1), and only where that is not tight enough the
-    warm-started Krylov candidate, its certificate and the refinement.
+    warm-started Krylov candidate, its certificate and the refinement. `index`:
+    the model's ELL layout (`reach.ell_index`), or None for COO.
 
     `batched` (static; `repair_many`, under vmap, where a `lax.cond` would run
     both branches in full): no cond, the Krylov and refinement loops are given
     zero iterations where the short iteration suffices and their result is not
     taken. Alone, the cond skips them (and their setup) entirely."""
-    rows, vals = pm.cs[pm.ec], w[pm.ec] * pm.ep
+    op = Coo(pm.cs[pm.ec], pm.en, w[pm.ec] * pm.ep)
+    if index is not None:
+        op = to_ell(op, index)
     yesf = yes.astype(x0.dtype)
-    lo_q, up_q, _ = refine(
-        rows,
-        pm.en,
-        vals,
-        maybe,
-        yes,
-        yesf,
-        jnp.where(maybe, 1.0, yesf),
-        epsilon,
-        QUICK_SWEEPS,
+    lo_q, up_q, k_q = refine(
+        op, maybe, yes, yesf, jnp.where(maybe, 1.0, yesf), epsilon, QUICK_SWEEPS
     )
     need = jnp.max(up_q - lo_q) > 2 * epsilon
 
     def krylov(krylov_iters, refine_iters):
-        x, v = krylov_candidate(
-            rows, pm.en, vals, maybe, yes, x0, v0, 1e-13, krylov_iters
-        )
-        lo, up, _ = certify(rows, pm.en, vals, maybe, yes, x, v)
+        x, v = krylov_candidate(op, maybe, yes, x0, v0, 1e-13, krylov_iters)
+        lo, up, _ = certify(op, maybe, yes, x, v)
         lo, up = jnp.maximum(lo, lo_q), jnp.minimum(up, up_q)
-        lo, up, _ = refine(rows, pm.en, vals, maybe, yes, lo, up, epsilon, refine_iters)
-        return lo, up, v
+        lo, up, k = refine(op, maybe, yes, lo, up, epsilon, refine_iters)
+        return lo, up, v, k
 
     if batched:
-        lo, up, v = krylov(
+        lo, up, v, k_r = krylov(
             jnp.where(need, krylov_maxiter, 0), jnp.where(need, max_iter, 0)
         )
         lo, up = jnp.where(need, lo, lo_q), jnp.where(need, up, up_q)
         v = jnp.where(need, v, v0)
     else:
-        lo, up, v = jax.lax.cond(
+        lo, up, v, k_r = jax.lax.cond(
             need,
             lambda: krylov(krylov_maxiter, max_iter),
-            lambda: (lo_q, up_q, v0),
+            lambda: (lo_q, up_q, v0, jnp.int32(0)),
         )
-    return (lo + up) / 2, up, v
+    # What the solve cost: quick sweeps, Krylov solves (0 or 1), refine sweeps.
+    work = jnp.stack([k_q, need.astype(jnp.int32), jnp.where(need, k_r, 0)])
+    return (lo + up) / 2, up, v, work
 
 
 def _repair_step(pm, w, x, delta, repairable, total, ties=True):
@@ -209,6 +215,8 @@ def _repair_core(
     epsilon,
     *,
     pm_n,
+    width,
+    spill,
     max_sweeps,
     max_iter,
     krylov_maxiter,
@@ -217,9 +225,13 @@ def _repair_core(
     batched,
 ):
     pm = _Padded(cs, ec, en, ep, pm_n, w0.shape[0])
+    # The ELL layout (width 0: COO) depends on the support alone, which repair
+    # never changes: built once, its values gathered again at every solve.
+    index = ell_index(cs[ec], pm_n, width, spill) if width else None
     solve = partial(
         _solve,
         pm,
+        index,
         maybe=maybe,
         yes=yes,
         epsilon=epsilon,
@@ -228,7 +240,7 @@ def _repair_core(
         batched=batched,
     )
     n = pm_n
-    x, up, v = solve(w0, x0=jnp.zeros(n), v0=jnp.ones(n))
+    x, up, v, work = solve(w0, x0=jnp.zeros(n), v0=jnp.ones(n))
     trace = jnp.full(max_sweeps + 1, jnp.nan).at[0].set(x[init])
     trace_up = jnp.full(max_sweeps + 1, jnp.nan).at[0].set(up[init])
     trace_d = jnp.full(max_sweeps + 1, jnp.nan).at[0].set(deltas[0])
@@ -242,7 +254,7 @@ def _repair_core(
         w_new, changed = _repair_step(
             pm, c["w"], c["x"], delta, repairable, total, ties
         )
-        x_new, up_new, v_new = solve(w_new, x0=c["x"], v0=c["v"])
+        x_new, up_new, v_new, work = solve(w_new, x0=c["x"], v0=c["v"])
         gain = c["x"][init] - x_new[init]
         accept = changed & (gain >= 0)
         w = jnp.where(accept, w_new, c["w"])
@@ -268,6 +280,7 @@ def _repair_core(
             trace=c["trace"].at[k].set(x[init]),
             trace_up=c["trace_up"].at[k].set(up_i),
             trace_d=c["trace_d"].at[k].set(delta),
+            work=c["work"] + work,
         )
 
     c = dict(
@@ -282,6 +295,7 @@ def _repair_core(
         trace=trace,
         trace_up=trace_up,
         trace_d=trace_d,
+        work=work,
     )
     c = jax.lax.while_loop(cond, body, c)
     return (
@@ -293,10 +307,20 @@ def _repair_core(
         c["k"],
         c["sweep"],
         c["reason"],
+        c["work"],
     )
 
 
-_STATIC = ("pm_n", "max_sweeps", "max_iter", "krylov_maxiter", "total", "ties")
+_STATIC = (
+    "pm_n",
+    "width",
+    "spill",
+    "max_sweeps",
+    "max_iter",
+    "krylov_maxiter",
+    "total",
+    "ties",
+)
 _repair_loop = jax.jit(partial(_repair_core, batched=False), static_argnames=_STATIC)
 
 
@@ -400,8 +424,23 @@ def _arguments(job: _Job, sizes, n_deltas: int) -> tuple:
     )
 
 
+def _check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r} (choose from {LAYOUTS})")
+
+
+def _layout(cs, ec, n_pad: int, layout: str) -> dict:
+    """The static `width` and `spill` of `_repair_core` for a batch of padded
+    models (choice → state [G, C_pad], entry → choice [G, E_pad]): width 0 for
+    COO."""
+    if layout == "coo":
+        return dict(width=0, spill=0)
+    width, spill = batch_shape(jax.vmap(lambda c, e: c[e])(cs, ec), n_pad)
+    return dict(width=width, spill=spill)
+
+
 def _result(job: _Job, out, seconds: float) -> RepairResult:
-    w, x, trace, trace_up, trace_d, k, sweeps, reason = map(np.asarray, out)
+    w, x, trace, trace_up, trace_d, k, sweeps, reason, work = map(np.asarray, out)
     k, n = int(k), job.model.n_states
     return RepairResult(
         weights=w[: job.model.n_choices].copy(),
@@ -413,6 +452,7 @@ def _result(job: _Job, out, seconds: float) -> RepairResult:
         sweeps=int(sweeps),
         bound_reached=bool(trace_up[k] <= job.bound),
         seconds=seconds,
+        work=dict(zip(WORK, map(int, work))),
     )
 
 
@@ -430,6 +470,7 @@ def repair(
     max_iter: int = 100_000,
     krylov_maxiter: int = 2000,
     ties: bool = True,
+    layout: str = "ell",
 ) -> RepairResult:
     """Greedy repair of σ on `model` (see the module docstring). `ties=False`
     moves mass only from actions strictly worse than a_safe.
@@ -437,9 +478,10 @@ def repair(
     `deltas` defaults to the mode's: (0.2, 0.1, 0.05, 0.01) for "delta", 1e-6
     for "total". `epsilon` is the precision of each inner reachability solve; it
     is kept well below `improve_eps` so that improvements are not lost in solver
-    error.
+    error. `layout`: the solves' mat-vec ("ell" or "coo", `reach.Ell`/`Coo`).
     """
     t0 = time.perf_counter()
+    _check_layout(layout)
     job = _job(
         model,
         weights,
@@ -453,9 +495,11 @@ def repair(
     )
     sizes = _sizes(model)
     with jax.enable_x64(True):
+        args = _arguments(job, sizes, len(job.deltas))
         out = _repair_loop(
-            *_arguments(job, sizes, len(job.deltas)),
+            *args,
             pm_n=sizes[0],
+            **_layout(args[0][None], args[1][None], sizes[0], layout),
             max_sweeps=max_sweeps,
             max_iter=max_iter,
             krylov_maxiter=krylov_maxiter,
@@ -473,6 +517,7 @@ def repair_many(
     max_sweeps: int = 1000,
     max_iter: int = 100_000,
     krylov_maxiter: int = 2000,
+    layout: str = "ell",
 ) -> list[RepairResult]:
     """`repair` of several models in one device program per (mode, ties) pair:
     the models are padded to common sizes and the repair loop runs over a leading
@@ -484,6 +529,7 @@ def repair_many(
     Worth it where the device has room to spare (a GPU): the batch costs its
     slowest member's sweeps on its largest member's sizes.
     """
+    _check_layout(layout)
     models = list(models)
     weights = list(weights)
     options = list(options) if options is not None else [{}] * len(models)
@@ -516,6 +562,7 @@ def repair_many(
             out = _repair_batch(
                 *stacked,
                 pm_n=sizes[0],
+                **_layout(stacked[0], stacked[1], sizes[0], layout),
                 max_sweeps=max_sweeps,
                 max_iter=max_iter,
                 krylov_maxiter=krylov_maxiter,
