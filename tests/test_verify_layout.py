@@ -97,7 +97,8 @@ def test_reach_gives_the_same_certified_answers_in_both_layouts():
 
 def test_repair_gives_the_same_results_in_both_layouts_with_spill():
     """Models of up to 60 actions a state: their long rows spill (asserted), and
-    repair alone and batched takes the same steps in both layouts."""
+    repair batched, and alone on the model that spills, takes the same steps in
+    both layouts (one program per layout: the options share mode and tie rule)."""
     rng = np.random.default_rng(4)
     models = [random_choice_model(rng, n=n, max_actions=k)
               for n, k in ((50, 60), (40, 3), (64, 40))]  # fmt: skip
@@ -105,20 +106,21 @@ def test_repair_gives_the_same_results_in_both_layouts_with_spill():
         pads = [_pad_model(m) for m, _ in models]
         shapes = [_layout(p.cs[None], p.ec[None], p.n_pad, "ell") for p in pads]
     assert shapes[0]["spill"] > 0  # the first model's long rows spill
-    options = [{"bound": 0.0}, {"mode": "total"}, {"bound": 0.0, "ties": False}]
+    options = [{"bound": 0.0}, {"bound": 0.0, "deltas": (0.3, 0.05)}, {"bound": 0.03}]
     batch = {
         lay: repair_many(
             [m for m, _ in models], [w for _, w in models], options=options, layout=lay
         )  # fmt: skip
         for lay in R.LAYOUTS
     }
-    for (m, w), o, e, c in zip(models, options, batch["ell"], batch["coo"]):
-        alone = repair(m, w, layout="ell", **o)
-        for r in (e, alone):
-            assert r.reason == c.reason and r.sweeps == c.sweeps, o
+    alone = repair(*models[0], layout="ell", **options[0])
+    for e, c, a in zip(batch["ell"], batch["coo"], [alone, None, None]):
+        for r in (e, a) if a else (e,):
+            assert r.reason == c.reason and r.sweeps == c.sweeps
             np.testing.assert_allclose(r.weights, c.weights, atol=1e-12)
             np.testing.assert_allclose(r.trace, c.trace, atol=1e-12)
             np.testing.assert_allclose(r.values, c.values, atol=1e-9)
+            assert r.work["quick_sweeps"] > 0
     assert max(r.sweeps for r in batch["ell"]) > 1
     with pytest.raises(ValueError, match="unknown layout 'ellpack'"):
         repair(*models[0], layout="ellpack")
