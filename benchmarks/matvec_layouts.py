@@ -11,8 +11,10 @@ synthetic pipe-shaped learned model (`benchmarks.pipe_dtmc`, self-loops 20 as in
 the sweep benchmarks) under its σ, one per (choice, successor), rows by state.
 
 On the H100 (2026-12-22) the [n, 2] form made the batched repair 3.1x slower
-than one `segment_sum` per bound, where on the 2-core CPU it was 1.5x faster
-(BENCHMARKS.md): the layout is the device's to decide, by measurement.
+than one `segment_sum` per bound, where on the 2-core CPU it was 1.5x faster;
+the ELL form (0.37 against 2.25 ms a sweep here, `--pipe`) made it 3.6x faster
+and is what verify/ uses (`verify.reach.Ell`; BENCHMARKS.md): the layout is
+chosen by measuring the whole program, not this kernel alone.
 
     python -m benchmarks.matvec_layouts --out matvec.json
     python -m benchmarks.matvec_layouts --pipe --out matvec_pipe.json
