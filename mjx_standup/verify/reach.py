@@ -213,10 +213,15 @@ def batch_shape(rows, n_pad: int) -> tuple[int, int]:
     return ell_shape(list(np.asarray(_row_lengths(rows, n_pad))), n_pad)
 
 
-def batch_operator(op: Coo, n_pad: int, layout: str = "ell") -> Operator:
-    """A batch of padded COO operators [G, ...] in `layout` ("ell" or "coo")."""
+def check_layout(layout: str) -> None:
+    """One clear error for a layout that is not one of LAYOUTS."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r} (choose from {LAYOUTS})")
+
+
+def batch_operator(op: Coo, n_pad: int, layout: str = "ell") -> Operator:
+    """A batch of padded COO operators [G, ...] in `layout` ("ell" or "coo")."""
+    check_layout(layout)
     if layout == "coo":
         return op
     return _to_ell_batch(op, n_pad, *batch_shape(op.rows, n_pad))
@@ -431,8 +436,7 @@ def reach_many(
     out [model, target, state]. Results as `reach` gives each DTMC alone.
     `layout`: the mat-vec's ("ell" or "coo": `Ell`, `Coo`)."""
     _check_options(method, epsilon)
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r} (choose from {LAYOUTS})")
+    check_layout(layout)
     t0 = time.perf_counter()
     dtmcs = list(dtmcs)
     tmasks = [np.atleast_2d(np.asarray(t, bool)) for t in targets]

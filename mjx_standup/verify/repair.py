@@ -45,12 +45,12 @@ from mjx_standup.verify.device import DeviceModel, graph_sets
 from mjx_standup.verify.dtmc import UNSAFE_LABELS, ChoiceModel
 from mjx_standup.verify.reach import (
     DEFAULT_EPSILON,
-    LAYOUTS,
     QUICK_SWEEPS,
     Coo,
     _bucket,
     batch_shape,
     certify,
+    check_layout,
     ell_index,
     krylov_candidate,
     prob01,
@@ -424,11 +424,6 @@ def _arguments(job: _Job, sizes, n_deltas: int) -> tuple:
     )
 
 
-def _check_layout(layout: str) -> None:
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r} (choose from {LAYOUTS})")
-
-
 def _layout(cs, ec, n_pad: int, layout: str) -> dict:
     """The static `width` and `spill` of `_repair_core` for a batch of padded
     models (choice → state [G, C_pad], entry → choice [G, E_pad]): width 0 for
@@ -481,7 +476,7 @@ def repair(
     error. `layout`: the solves' mat-vec ("ell" or "coo", `reach.Ell`/`Coo`).
     """
     t0 = time.perf_counter()
-    _check_layout(layout)
+    check_layout(layout)
     job = _job(
         model,
         weights,
@@ -524,12 +519,13 @@ def repair_many(
     scenario axis (`jax.vmap`), each model stopping by its own rule; the results
     are those `repair` gives each model alone (tested). `options` is one dict of
     `repair`'s keyword arguments per model (bound, deltas, improve_eps, mode,
-    unsafe, epsilon, ties). Every result's `seconds` is its batch's.
+    unsafe, epsilon, ties). Every result's `seconds` is its batch's; `layout`
+    is the solves' mat-vec, as in `repair`, its ELL width the batch's.
 
     Worth it where the device has room to spare (a GPU): the batch costs its
     slowest member's sweeps on its largest member's sizes.
     """
-    _check_layout(layout)
+    check_layout(layout)
     models = list(models)
     weights = list(weights)
     options = list(options) if options is not None else [{}] * len(models)
