@@ -53,6 +53,7 @@ from mjx_standup.verify.reach import (
     _grid,
     _solve_problems,
     batch_operator,
+    check_layout,
 )
 
 
@@ -439,6 +440,7 @@ def reach_labels_device(
     sizes, graph precomputation and every certified stage on the device
     (`layout`: the mat-vec's, as in `reach.reach_many`)."""
     _check_options(method, epsilon)
+    check_layout(layout)
     t0 = time.perf_counter()
     models = list(models)
     if len(weights) != len(models):
