@@ -169,9 +169,11 @@ def ell_index(rows, n_pad: int, width: int, spill: int):
     must be at least the number of entries past `width` in the real rows
     (`ell_shape` makes it so)."""
     ids = jnp.arange(n_pad, dtype=rows.dtype)
-    start = jnp.searchsorted(rows, ids, side="left")
-    end = jnp.searchsorted(rows, ids, side="right")
-    length = jnp.where(ids == n_pad - 1, 0, end - start)
+    count = jax.ops.segment_sum(
+        jnp.ones_like(rows), rows, num_segments=n_pad, indices_are_sorted=True
+    )
+    start = jnp.cumsum(count) - count  # rows are sorted: each row's first entry
+    length = jnp.where(ids == n_pad - 1, 0, count)
     j = jnp.arange(width)
     inside = j[None, :] < length[:, None]
     slot = jnp.where(inside, start[:, None] + j[None, :], 0)
