@@ -183,14 +183,17 @@ def main(argv=None):
           f"{build_s:.1f} s", flush=True)  # fmt: skip
     k = args.scenarios if args.one_by_one is None else args.one_by_one
     # The first layout's times are the row's `batched_*` (the target's number);
-    # each other layout's are `batched_<layout>_*`, its results compared.
-    runs = [("batched", "first"), ("batched", "warm")]
-    for lay in args.layout[1:] + [f"c{c:g}" for c in args.spill_cost]:
-        runs += [(f"batched_{lay}", "first"), (f"batched_{lay}", "warm")]
-    if k:
-        runs += [("one_by_one", "first"), ("one_by_one", "warm")]
-    times, results = {}, {}
+    # each other layout's are `batched_<layout>_*` and each spill cost's
+    # `batched_c<cost>_*` (the ELL layout), their results compared. A run:
+    # (name, first or warm, layout, SPILL_COST; None for the one by one).
     spill_cost = R.SPILL_COST
+    variants = [("batched", args.layout[0], spill_cost)]
+    variants += [(f"batched_{lay}", lay, spill_cost) for lay in args.layout[1:]]
+    variants += [(f"batched_c{c:g}", "ell", c) for c in args.spill_cost]
+    runs = [(v[0], call, *v[1:]) for v in variants for call in ("first", "warm")]
+    if k:
+        runs += [("one_by_one", call, None, None) for call in ("first", "warm")]
+    times, results = {}, {}
     row = dict(
         date=time.strftime("%Y-%m-%d"),
         machine=platform.node(),
@@ -211,18 +214,14 @@ def main(argv=None):
     # Batched first (the number the target is about), then the host's one by
     # one; the JSON is rewritten after each run, so a call cut short keeps what
     # it measured.
-    for name, call in runs:
+    for name, call, layout, cost in runs:
         t = time.perf_counter()
-        if name == "batched":
-            results[name] = batched(scenarios, options, args.layout[0])
-        elif name.startswith("batched_c"):  # the ELL layout at a spill cost
-            R.SPILL_COST = float(name[len("batched_c") :])
-            results[name] = batched(scenarios, options, "ell")
-            R.SPILL_COST = spill_cost
-        elif name.startswith("batched_"):
-            results[name] = batched(scenarios, options, name.split("_", 1)[1])
-        else:
+        if layout is None:
             results[name] = one_by_one(scenarios[:k], options[:k])
+        else:
+            R.SPILL_COST = cost
+            results[name] = batched(scenarios, options, layout)
+            R.SPILL_COST = spill_cost
         times[f"{name}_{call}_s"] = time.perf_counter() - t
         print(f"{name} {call}: {times[f'{name}_{call}_s']:.2f} s", flush=True)
         row.update(_summary(results, times, args.scenarios, k))
