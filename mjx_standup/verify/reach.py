@@ -104,21 +104,17 @@ class Ell(NamedTuple):
     spill_cols: jax.Array  # [spill] int32
     spill_vals: jax.Array  # [spill]
 
-    def spill_sum(self, v, x, n):
+    def spill_sum(self, v, n: int):
+        """Per-row sums of `v`, one value per spill entry (0 without a spill)."""
         if self.spill_rows.shape[-1] == 0:  # static: no row is longer than width
             return 0.0
         return jax.ops.segment_sum(
-            v if x is None else v * x[self.spill_cols],
-            self.spill_rows,
-            num_segments=n,
-            indices_are_sorted=True,
+            v, self.spill_rows, num_segments=n, indices_are_sorted=True
         )
 
     def matvec(self, x):
-        n = x.shape[0]
-        return jnp.sum(self.vals * x[self.cols], axis=-1) + self.spill_sum(
-            self.spill_vals, x, n
-        )
+        spill = self.spill_sum(self.spill_vals * x[self.spill_cols], x.shape[0])
+        return jnp.sum(self.vals * x[self.cols], axis=-1) + spill
 
     def off_diagonal(self) -> Ell:
         diag = self.cols == jnp.arange(self.cols.shape[0])[:, None]
@@ -130,7 +126,7 @@ class Ell(NamedTuple):
         )
 
     def row_sums(self, n: int):
-        return jnp.sum(self.vals, axis=-1) + self.spill_sum(self.spill_vals, None, n)
+        return jnp.sum(self.vals, axis=-1) + self.spill_sum(self.spill_vals, n)
 
 
 Operator = Coo | Ell
@@ -150,15 +146,25 @@ WIDTHS = tuple(1 << k for k in range(2, 10))  # 4 … 512
 def ell_shape(lengths, n_pad: int) -> tuple[int, int]:
     """(width, spill) of the ELL layout for a batch of operators whose real rows
     have `lengths` (one int array per operator): the width of least cost
-    n_pad·width + SPILL_COST·spill, the spill padded to a bucket (0: none)."""
+    n_pad·width + SPILL_COST·spill (every operator pays the same), the spill
+    padded to a bucket (0: none)."""
     best = None
     for width in WIDTHS:
         spill = max(int(np.maximum(np.asarray(n) - width, 0).sum()) for n in lengths)
         pad = _bucket(spill) if spill else 0
-        cost = len(lengths) * (n_pad * width + SPILL_COST * pad)
+        cost = n_pad * width + SPILL_COST * pad
         if best is None or cost < best[0]:
             best = (cost, width, pad)
     return best[1], best[2]
+
+
+def row_lengths(rows, n_pad: int):
+    """[n_pad] entries per row of sorted padded rows [E_pad], the padding state's
+    (n_pad − 1, last) counted as 0."""
+    count = jax.ops.segment_sum(
+        jnp.ones_like(rows), rows, num_segments=n_pad, indices_are_sorted=True
+    )
+    return count.at[n_pad - 1].set(0)
 
 
 def ell_index(rows, n_pad: int, width: int, spill: int):
@@ -168,12 +174,8 @@ def ell_index(rows, n_pad: int, width: int, spill: int):
     entries (its value is never read). `width` and `spill` are static: `spill`
     must be at least the number of entries past `width` in the real rows
     (`ell_shape` makes it so)."""
-    ids = jnp.arange(n_pad, dtype=rows.dtype)
-    count = jax.ops.segment_sum(
-        jnp.ones_like(rows), rows, num_segments=n_pad, indices_are_sorted=True
-    )
-    start = jnp.cumsum(count) - count  # rows are sorted: each row's first entry
-    length = jnp.where(ids == n_pad - 1, 0, count)
+    length = row_lengths(rows, n_pad)
+    start = jnp.cumsum(length) - length  # rows are sorted: each row's first entry
     j = jnp.arange(width)
     inside = j[None, :] < length[:, None]
     slot = jnp.where(inside, start[:, None] + j[None, :], 0)
@@ -197,11 +199,8 @@ def to_ell(op: Coo, index) -> Ell:
 
 @partial(jax.jit, static_argnames=("n_pad",))
 def _row_lengths(rows, n_pad: int):
-    """[G, n_pad] entries per row of a batch of sorted padded rows [G, E_pad],
-    the padding state's set to 0."""
-    ones = jnp.ones(rows.shape[-1], jnp.int32)
-    count = jax.vmap(lambda r: jax.ops.segment_sum(ones, r, num_segments=n_pad))
-    return count(rows).at[:, n_pad - 1].set(0)
+    """`row_lengths` of a batch of sorted padded rows [G, E_pad]: [G, n_pad]."""
+    return jax.vmap(lambda r: row_lengths(r, n_pad))(rows)
 
 
 @partial(jax.jit, static_argnames=("n_pad", "width", "spill"))

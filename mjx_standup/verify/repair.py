@@ -127,21 +127,42 @@ def _sizes(model: ChoiceModel | DeviceModel) -> tuple[int, int, int]:
     )
 
 
+def _model_operator(pm: _Padded, width: int, spill: int):
+    """(the model's entries as an operator valued P(s' | s, a), in the ELL layout
+    of `width` and `spill` or in COO for width 0; the choice of each of its
+    values): built once per repair, since the support never changes, and
+    weighed by σ at every solve (`_weigh`)."""
+    coo = Coo(pm.cs[pm.ec], pm.en, pm.ep)
+    if not width:
+        return coo, pm.ec
+    index = ell_index(coo.rows, pm.n_pad, width, spill)
+    slot, _, sp, _ = index
+    return to_ell(coo, index), (pm.ec[slot], pm.ec[sp])
+
+
+def _weigh(base, choice, w):
+    """The operator of policy weights w: each P(s' | s, a) of `base` times w of
+    its choice (`_model_operator`; padding values are 0 and stay 0)."""
+    if isinstance(base, Coo):
+        return base._replace(vals=base.vals * w[choice])
+    return base._replace(
+        vals=base.vals * w[choice[0]], spill_vals=base.spill_vals * w[choice[1]]
+    )
+
+
 def _solve(
-    pm, index, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter, batched
+    base, choice, w, maybe, yes, x0, v0, epsilon, max_iter, krylov_maxiter, batched
 ):
     """Certified x for policy weights w, as `reach(method="auto")` does it: a short
     interval iteration from (0, 1), and only where that is not tight enough the
-    warm-started Krylov candidate, its certificate and the refinement. `index`:
-    the model's ELL layout (`reach.ell_index`), or None for COO.
+    warm-started Krylov candidate, its certificate and the refinement. `base`,
+    `choice`: the model's operator (`_model_operator`).
 
     `batched` (static; `repair_many`, under vmap, where a `lax.cond` would run
     both branches in full): no cond, the Krylov and refinement loops are given
     zero iterations where the short iteration suffices and their result is not
     taken. Alone, the cond skips them (and their setup) entirely."""
-    op = Coo(pm.cs[pm.ec], pm.en, w[pm.ec] * pm.ep)
-    if index is not None:
-        op = to_ell(op, index)
+    op = _weigh(base, choice, w)
     yesf = yes.astype(x0.dtype)
     lo_q, up_q, k_q = refine(
         op, maybe, yes, yesf, jnp.where(maybe, 1.0, yesf), epsilon, QUICK_SWEEPS
@@ -225,13 +246,9 @@ def _repair_core(
     batched,
 ):
     pm = _Padded(cs, ec, en, ep, pm_n, w0.shape[0])
-    # The ELL layout (width 0: COO) depends on the support alone, which repair
-    # never changes: built once, its values gathered again at every solve.
-    index = ell_index(cs[ec], pm_n, width, spill) if width else None
     solve = partial(
         _solve,
-        pm,
-        index,
+        *_model_operator(pm, width, spill),
         maybe=maybe,
         yes=yes,
         epsilon=epsilon,
