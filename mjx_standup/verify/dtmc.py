@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from mjx_standup.verify.graph import csr_indptr
+
 UNSAFE_LABELS = ("fallen", "collided", "far")
 
 
@@ -72,9 +74,7 @@ def _sorted_csr(n: int, src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
     step = np.diff(src)
     if np.any(step < 0) or np.any((step == 0) & (np.diff(dst) <= 0)):
         return None
-    indptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-    return indptr
+    return csr_indptr(src, n)
 
 
 @dataclass(frozen=True)
@@ -101,27 +101,18 @@ class Dtmc:
         """Build from (src, dst, prob) triples; duplicates are summed."""
         src, dst = np.asarray(src, np.int64), np.asarray(dst, np.int64)
         prob = np.asarray(prob, np.float64)
+        labels = {k: np.asarray(v, np.int64) for k, v in (labels or {}).items()}
         indptr = _sorted_csr(n, src, dst)
         if indptr is not None:  # already CSR order (a model file's usual order)
-            return cls(
-                indptr=indptr,
-                indices=dst.astype(np.int32),
-                probs=prob.copy(),
-                labels={k: np.asarray(v, np.int64) for k, v in (labels or {}).items()},
-                init=int(init),
-            )
-        m = sp.coo_matrix(
-            (np.asarray(prob, np.float64), (np.asarray(src), np.asarray(dst))),
-            shape=(n, n),
-        ).tocsr()
-        m.sum_duplicates()
-        m.sort_indices()
+            indices, probs = dst.astype(np.int32), prob.copy()
+        else:
+            m = sp.coo_matrix((prob, (src, dst)), shape=(n, n)).tocsr()
+            m.sum_duplicates()
+            m.sort_indices()
+            indptr, indices = m.indptr.astype(np.int64), m.indices.astype(np.int32)
+            probs = m.data.astype(np.float64)
         return cls(
-            indptr=m.indptr.astype(np.int64),
-            indices=m.indices.astype(np.int32),
-            probs=m.data.astype(np.float64),
-            labels={k: np.asarray(v, np.int64) for k, v in (labels or {}).items()},
-            init=int(init),
+            indptr=indptr, indices=indices, probs=probs, labels=labels, init=int(init)
         )
 
     @property

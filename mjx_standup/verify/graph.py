@@ -37,7 +37,8 @@ class Graph:
         return back.indices, np.repeat(np.arange(self.n), np.diff(back.indptr))
 
 
-def _indptr(rows: np.ndarray, n: int) -> np.ndarray:
+def csr_indptr(rows: np.ndarray, n: int) -> np.ndarray:
+    """The CSR indptr [n + 1] of entries whose rows `rows` (in 0..n−1) are sorted."""
     out = np.zeros(n + 1, np.int64)
     np.cumsum(np.bincount(rows, minlength=n), out=out[1:])
     return out
@@ -83,7 +84,7 @@ def prob01(matrix, target: np.ndarray, avoid=None):
     # Backward edges, less those leaving a target (or avoided) state: absorbing.
     back_indices, back_row = g.back
     keep = ~stop[back_indices]
-    indptr, indices = _indptr(back_row[keep], g.n), back_indices[keep]
+    indptr, indices = csr_indptr(back_row[keep], g.n), back_indices[keep]
     no = ~_search(indptr, indices, target)
     # States that can reach `no` while avoiding the target are not prob-1.
     yes = ~_search(indptr, indices, no)

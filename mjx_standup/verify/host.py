@@ -35,7 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from mjx_standup.verify.graph import Graph, prob01, reachable_from
+from mjx_standup.verify.graph import Graph, csr_indptr, prob01, reachable_from
 
 DEFAULT_EPSILON = 1e-6
 EPS = np.finfo(np.float64).eps
@@ -260,10 +260,12 @@ def _block(matrix: sp.csr_matrix, idx: np.ndarray, into: np.ndarray | None = Non
     renumber[idx] = np.arange(idx.size)
     new = renumber[cols]
     keep = new >= 0
-    a_indptr = np.zeros(idx.size + 1, np.int64)
-    np.cumsum(np.bincount(row[keep], minlength=idx.size), out=a_indptr[1:])
     a = sp.csr_matrix(
-        (vals[keep], new[keep].astype(matrix.indices.dtype), a_indptr),
+        (
+            vals[keep],
+            new[keep].astype(matrix.indices.dtype),
+            csr_indptr(row[keep], idx.size),
+        ),
         shape=(idx.size, idx.size),
     )
     if into is None:
