@@ -67,6 +67,13 @@ VARIANTS = {
     # The paper runs' 5 ms step with the solver lever that keeps the stand-up on
     # MuJoCo C (BENCHMARKS.md): the cheapest MJX physics still to be validated.
     "f32-dt5-solver2": V(iterations=2, ls_iterations=4, timestep=0.005),
+    # MJX keeps a contact slot for every possible contact (71 a robot, 4 pyramid
+    # rows each); at most 14 touch at once on MuJoCo C in random-action episodes
+    # (benchmarks/contact_counts.py). The deepest N kept: fewer constraint rows.
+    "f32-dt5-maxcon16": V(max_contact_points=16, timestep=0.005),
+    "f32-dt5-maxcon24": V(max_contact_points=24, timestep=0.005),
+    "f32-dt5-maxcon32": V(max_contact_points=32, timestep=0.005),
+    "f32-maxcon16-solver2": V(iterations=2, ls_iterations=4, max_contact_points=16),
 }
 
 
@@ -116,8 +123,9 @@ def _median_time(fn, *args, repeats=20):
     return statistics.median(times)
 
 
-def breakdown(batch: int) -> dict:
-    """Seconds per batched call of each MJX stage, on robots mid stand-up."""
+def breakdown(batch: int, contacts: int | None = None) -> dict:
+    """Seconds per batched call of each MJX stage, on robots mid stand-up, with
+    `contacts` MJX contact slots (None: the product's default; 0: every slot)."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -126,7 +134,7 @@ def breakdown(batch: int) -> dict:
     from mjx_standup.sim.env import EnvParams, StandupEnv
     from mjx_standup.sim.scripted import SCRIPTED
 
-    env = StandupEnv()
+    env = StandupEnv(max_contacts=contacts)
     m = env.mx
     params = EnvParams.default(joint_noise=math.radians(2.0))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
@@ -187,7 +195,9 @@ def play(variant: str, batch: int, base_outcome=None) -> dict:
     v = VARIANTS[variant]
     set_dtype(v.dtype)
     path = variant_xml(v)
-    env = StandupEnv(model_path=path)
+    # The variant's contact cap, else every slot (MJX's own; the numbers of the
+    # variants without a cap before the cap became the product's default).
+    env = StandupEnv(model_path=path, max_contacts=v.max_contact_points or 0)
     rng = np.random.default_rng(0)
     one = EnvParams.default(joint_noise=math.radians(2.0))
     params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * batch), one)
@@ -246,6 +256,12 @@ def main(argv=None):
     )
     ap.add_argument("--breakdown-batch", type=int, default=8192)
     ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument(
+        "--breakdown-contacts",
+        type=int,
+        default=None,
+        help="MJX contact slots of the breakdown (default: the product's; 0: all)",
+    )
     ap.add_argument("--budget", type=float, default=520.0, help="seconds")
     ap.add_argument("--out", default="levers.jsonl")
     args = ap.parse_args(argv)
@@ -272,7 +288,12 @@ def main(argv=None):
         from mjx_standup import set_dtype
 
         set_dtype("float32")
-        emit(dict(breakdown=breakdown(args.breakdown_batch)))
+        emit(
+            dict(
+                breakdown=breakdown(args.breakdown_batch, args.breakdown_contacts),
+                breakdown_contacts=args.breakdown_contacts,
+            )
+        )
     base = None
     for v in args.variants.split(","):
         if time.perf_counter() - start > args.budget:

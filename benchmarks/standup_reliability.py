@@ -175,7 +175,9 @@ def main(argv=None):
 
     # A variant's own float is --dtype's: only its model options are taken.
     path = None if args.variant is None else variant_xml(VARIANTS[args.variant])
-    env = StandupEnv(model_path=path, motion_cfg=cfg)
+    # MJX's contact slots: the variant's cap, else the product's default.
+    cap = None if args.variant is None else VARIANTS[args.variant].max_contact_points
+    env = StandupEnv(model_path=path, motion_cfg=cfg, max_contacts=cap)
     report = dict(
         date=time.strftime("%Y-%m-%d"),
         machine=f"{platform.node()} {os.cpu_count()} cores, {jax.devices()[0]}",

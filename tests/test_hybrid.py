@@ -14,15 +14,16 @@ from conftest import TINY_PIPE
 
 from mjx_standup.learn import pipe
 from mjx_standup.learn import run as R
+from mjx_standup.sim import constants as C
 from mjx_standup.sim.cpu_batch import HybridEnv, make_env
 
 
 def test_make_env_hybrid_reads_the_share(monkeypatch):
     monkeypatch.delenv("MJX_STANDUP_MJX_SHARE", raising=False)
     env = make_env("hybrid")
-    assert isinstance(env, HybridEnv) and env.share == 0.5
+    assert isinstance(env, HybridEnv) and env.share == 0.65
     assert env.mjx.backend == "mjx" and env.cpu.backend == "mujoco"
-    assert [env.mjx_split(b) for b in (1, 4, 7, 4096)] == [0, 2, 4, 2048]
+    assert [env.mjx_split(b) for b in (1, 4, 7, 4096)] == [1, 3, 5, 2662]
     monkeypatch.setenv("MJX_STANDUP_MJX_SHARE", "0.25")
     assert make_env("hybrid").mjx_split(4096) == 1024
     for bad in ("1.5", "-0.1", "half", "nan"):
@@ -123,8 +124,9 @@ def test_a_hybrid_run_with_share_0_is_the_mujoco_c_run(
     R.learn(str(run), learn_cfg, env=HybridEnv(StandupEnv(), sim_env, share=0.0))
     meta = json.load(open(run / "config.json"))
     assert meta["learn_backend"] == "hybrid" and meta["learn_mjx_share"] == 0.0
+    assert meta["learn_mjx_contacts"] == C.MJX_MAX_CONTACTS
     assert meta["learn_mjx_tail"] == 0.0625  # the default (no MJX half here)
-    assert "(0% of each batch) + MuJoCo C" in meta["learn_device"]
+    assert "contact slots, 0% of each batch) + MuJoCo C" in meta["learn_device"]
     lines = [json.loads(x) for x in open(run / "metrics.jsonl")]
     assert len(lines) == learn_cfg.episodes // learn_cfg.batch
     for ln in lines:
@@ -147,7 +149,7 @@ def cli(*argv):
     )
 
 
-@pytest.mark.parametrize("option", ["--mjx-share", "--mjx-tail"])
+@pytest.mark.parametrize("option", ["--mjx-share", "--mjx-tail", "--mjx-contacts"])
 @pytest.mark.parametrize("value", ["1.5", "half"])
 def test_the_command_line_refuses_a_bad_share_in_one_line(option, value):
     r = cli("--backend", "hybrid", option, value, "scripted")

@@ -27,6 +27,7 @@ from mjx_standup.monitor import (
     report,
 )
 from mjx_standup.monitor.store import load_checkpoint
+from mjx_standup.sim import constants as C
 from mjx_standup.sim.faults import FaultError
 from mjx_standup.sim.scripted import SCRIPTED
 
@@ -441,6 +442,7 @@ def test_a_hybrid_monitor_with_share_0_is_the_mujoco_c_monitor(
     monitor(learned_run, out, SCENARIOS, CFG, env=HybridEnv(StandupEnv(), sim_env, 0.0))
     meta = json.load(open(os.path.join(out, "config.json")))
     assert meta["backend"] == "hybrid" and meta["mjx_share"] == 0.0
+    assert meta["mjx_contacts"] == C.MJX_MAX_CONTACTS
     assert meta["mjx_tail"] == 0.0625  # the default, recorded
     files = sorted(glob.glob(os.path.join(out_c, "*", "iterations.csv")))
     assert len(files) == len(SCENARIOS)

@@ -12,7 +12,14 @@ import os
 import sys
 
 from mjx_standup.cli import learn, monitor, sim, verify
-from mjx_standup.cli.args import Parser, UserError, count, share, timestep
+from mjx_standup.cli.args import (
+    Parser,
+    UserError,
+    contacts,
+    count,
+    share,
+    timestep,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FRACTION",
         default=os.environ.get("MJX_STANDUP_MJX_SHARE") or None,
         help="under --backend hybrid, the fraction of each batch on MJX (default "
-        "0.5, or $MJX_STANDUP_MJX_SHARE); a run's results depend on it",
+        "0.65, or $MJX_STANDUP_MJX_SHARE); a run's results depend on it",
     )
     p.add_argument(
         "--mjx-tail",
@@ -51,6 +58,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="under --backend hybrid, once at most this fraction of the MJX half's "
         "robots still play, they finish their episodes on MuJoCo C (default "
         "0.0625, or $MJX_STANDUP_MJX_TAIL; 0: off); a run's results depend on it",
+    )
+    p.add_argument(
+        "--mjx-contacts",
+        type=contacts,
+        metavar="N",
+        default=os.environ.get("MJX_STANDUP_MJX_CONTACTS") or None,
+        help="MJX's contact slots a robot: the N deepest contacts (default 16, "
+        "or $MJX_STANDUP_MJX_CONTACTS; 0: every possible one, 71). MuJoCo C "
+        "never saw more than 14 touch at once; fewer slots, fewer constraint rows "
+        "(docs/NUMERICS.md)",
     )
     p.add_argument(
         "--threads",
@@ -211,6 +228,8 @@ def main(argv=None) -> int:
             os.environ["MJX_STANDUP_MJX_TAIL"] = repr(float(args.mjx_tail))
         if args.threads is not None:
             os.environ["MJX_STANDUP_THREADS"] = str(int(args.threads))
+        if args.mjx_contacts is not None:
+            os.environ["MJX_STANDUP_MJX_CONTACTS"] = str(int(args.mjx_contacts))
     except (ValueError, UserError) as e:
         print(f"mjx-standup: error: {e}", file=sys.stderr)
         return 2

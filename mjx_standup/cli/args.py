@@ -73,6 +73,16 @@ def timestep(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{e} (e.g. 0.002, 0.0025, 0.005)") from None
 
 
+def contacts(text: str) -> int:
+    """MJX's contact slots: a whole number >= 0 (0: every slot)."""
+    from mjx_standup.sim.constants import check_contacts
+
+    try:
+        return check_contacts(_int(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def share(text: str) -> float:
     """A fraction in the closed interval [0, 1]."""
     value = _float(text)

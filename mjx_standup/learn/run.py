@@ -29,6 +29,7 @@ from mjx_standup.learn import counts as M
 from mjx_standup.learn import loop, pipe, qlearn
 from mjx_standup.learn.mapper import Grid, StateTable
 from mjx_standup.sim import constants as C
+from mjx_standup.sim.cpu_batch import mjx_contacts
 from mjx_standup.sim.env import StandupEnv
 from mjx_standup.verify.dtmc import (
     ActionIds,
@@ -273,6 +274,7 @@ def learn(
                 if env.backend == "hybrid"
                 else {}
             ),
+            learn_mjx_contacts=mjx_contacts(env),
             learn_motion=env.motion.to_dict(),
             learn_timestep=getattr(env, "timestep", None),
             # XLA's flags, e.g. --deterministic's (a GPU run's reproducibility).

@@ -63,6 +63,7 @@ from mjx_standup.monitor.config import (
     parse_schedule,
 )
 from mjx_standup.monitor.store import OUTCOMES, Row, ScenarioFiles
+from mjx_standup.sim.cpu_batch import mjx_contacts
 from mjx_standup.sim.env import EnvParams, StandupEnv
 from mjx_standup.sim.faults import FaultError
 from mjx_standup.verify.device import DeviceModel, device_model, reach_labels_device
@@ -237,6 +238,7 @@ class _Monitor:
                 if self.env.backend == "hybrid"
                 else {}
             ),
+            mjx_contacts=mjx_contacts(self.env),
             motion=self.env.motion.to_dict(),
             timestep=timestep,
             # The physical reference of the summary: the scripted stand-up

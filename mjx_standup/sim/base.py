@@ -42,17 +42,25 @@ class RobotSpec:
 
 
 def load_model(
-    path: str | os.PathLike | None = None, timestep: float | None = None
+    path: str | os.PathLike | None = None,
+    timestep: float | None = None,
+    max_contacts: int | None = None,
 ) -> mujoco.MjModel:
     """The robot's MjModel (ours by default), with its physics step replaced by
     `timestep` seconds when given. The step must divide the 50 ms control
     period (an action's settle loop counts whole periods of substeps): a model
-    or a `timestep` that does not is a ModelError naming both."""
+    or a `timestep` that does not is a ModelError naming both. With
+    `max_contacts` N, the model's `max_contact_points` numeric is N (0: none),
+    which only MJX reads (it keeps the N deepest contacts; C.MJX_MAX_CONTACTS);
+    every other array is the file's, bit for bit (tested)."""
     path = C.MODEL_XML if path is None else path
     if not os.path.exists(path):
         raise ModelError(f"{path}: no such model file")
     try:
-        model = mujoco.MjModel.from_xml_path(str(path))
+        if max_contacts is None:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        else:
+            model = _with_contacts(path, C.check_contacts(max_contacts))
     except ValueError as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else "cannot load"
         raise ModelError(f"{path}: {first}") from None
@@ -64,6 +72,19 @@ def load_model(
         except ValueError as e:
             raise ModelError(f"{path}: {e}") from None
     return model
+
+
+def _with_contacts(path, n: int) -> mujoco.MjModel:
+    """The model file compiled by MjSpec with MJX's contact cap set to `n`."""
+    spec = mujoco.MjSpec.from_file(str(path))
+    for num in list(spec.numerics):
+        if num.name == "max_contact_points":
+            spec.delete(num)
+    if n > 0:
+        num = spec.add_numeric()
+        num.name = "max_contact_points"
+        num.data = [float(n)]
+    return spec.compile()
 
 
 def _id(model, kind, name):

@@ -45,6 +45,29 @@ CONTROL_PERIOD_S = 0.05  # one control period; the reference allowed 20 per acti
 MAX_PERIODS = 20
 STATIONARY_TOL = 0.01  # max |Δ observation| between control periods
 
+# MJX keeps a contact slot for every contact the geoms could make (71 for this
+# robot, four pyramid constraint rows each), touching or not; with MJX's
+# `max_contact_points` it keeps the N deepest. MuJoCo C, which lists only the
+# contacts that touch, never saw more than 14 at once in perturbed stand-ups and
+# random-action episodes (benchmarks/contact_counts.py; tested), so 16 slots
+# drop none that touch, and MJX's step computes a quarter of the constraint rows
+# (1.9x the physics steps/s on an H100). 0: every slot, MJX's own default.
+MJX_MAX_CONTACTS = 16
+
+
+def check_contacts(n) -> int:
+    """`n` if it is a whole number of MJX contact slots >= 0 (0: every slot);
+    ValueError naming it otherwise."""
+    try:
+        value = int(str(n).strip())
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise ValueError(
+            f"MJX's contacts must be a whole number >= 0 (0: every slot), got {n!r}"
+        )
+    return value
+
 
 def check_timestep(timestep: float) -> float:
     """`timestep` if it is a positive physics step dividing the control period

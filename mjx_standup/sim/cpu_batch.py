@@ -349,11 +349,19 @@ def check_share(share, what: str = "MJX share") -> float:
     return x
 
 
+# The fraction of each batch on MJX under `hybrid`. With 16 contact slots
+# (C.MJX_MAX_CONTACTS) an H100 host's paper learning at 0.65 took 5.9 s a batch
+# for its 2,662 MJX robots and 7.4 s for the 1,434 on MuJoCo C's 16 cores
+# (BENCHMARKS.md, 2026-12-22): C is still the slower half there, at 0.5 it was
+# twice as slow as MJX.
+SHARE_DEFAULT = 0.65
+
+
 def share_setting(share: float | None = None) -> float:
     """The MJX share asked for: `share`, else $MJX_STANDUP_MJX_SHARE (the command
-    line's --mjx-share sets it), else 0.5."""
+    line's --mjx-share sets it), else SHARE_DEFAULT."""
     if share is None:
-        share = os.environ.get("MJX_STANDUP_MJX_SHARE") or 0.5
+        share = os.environ.get("MJX_STANDUP_MJX_SHARE") or SHARE_DEFAULT
     return check_share(share)
 
 
@@ -363,6 +371,15 @@ def tail_setting(tail: float | None = None) -> float:
     if tail is None:
         tail = os.environ.get("MJX_STANDUP_MJX_TAIL") or TAIL_DEFAULT
     return check_share(tail, "MJX tail")
+
+
+def contacts_setting(contacts: int | str | None = None) -> int:
+    """MJX's contact slots asked for (C.MJX_MAX_CONTACTS says why): `contacts`,
+    else $MJX_STANDUP_MJX_CONTACTS (the command line's --mjx-contacts sets it),
+    else C.MJX_MAX_CONTACTS; 0 is every slot. MuJoCo C does not read it."""
+    if contacts is None:
+        contacts = os.environ.get("MJX_STANDUP_MJX_CONTACTS") or C.MJX_MAX_CONTACTS
+    return C.check_contacts(contacts)
 
 
 def threads_setting(threads: int | str | None = None) -> int | None:
@@ -384,6 +401,14 @@ def threads_setting(threads: int | str | None = None) -> int | None:
     return n
 
 
+def mjx_contacts(env) -> int | None:
+    """The contact slots of an environment's MJX part (0: every slot), or None
+    where nothing runs on MJX (run files' `mjx_contacts`)."""
+    if env.backend == "mujoco":
+        return None
+    return int(getattr(getattr(env, "mjx", env), "max_contacts", 0))
+
+
 BACKENDS = ("auto", "mjx", "mujoco", "hybrid")
 
 
@@ -394,9 +419,12 @@ def describe(env) -> str:
         return threads
     import jax
 
+    mjx = f"MJX on {jax.devices()[0]}"
+    n = getattr(getattr(env, "mjx", env), "max_contacts", 0)
+    mjx += f" ({n} contact slots" if n else " (every contact slot"
     if env.backend == "hybrid":
-        return f"MJX on {jax.devices()[0]} ({env.share:.0%} of each batch) + {threads}"
-    return f"MJX on {jax.devices()[0]}"
+        return f"{mjx}, {env.share:.0%} of each batch) + {threads}"
+    return mjx + ")"
 
 
 def resolve(backend: str | None = None) -> str:
@@ -436,12 +464,14 @@ def make_env(
     share: float | None = None,
     threads: int | None = None,
     tail: float | None = None,
+    contacts: int | None = None,
 ):
     """`StandupEnv` (MJX), `CpuEnv` (MuJoCo C) or `HybridEnv` (both, MJX taking
     `share_setting(share)` of each batch, its tail `tail_setting(tail)`) for a
     backend name (`resolve`), with
-    the physics step `timestep_setting(timestep)` and MuJoCo C over
-    `threads_setting(threads)` threads."""
+    the physics step `timestep_setting(timestep)`, MuJoCo C over
+    `threads_setting(threads)` threads and MJX over `contacts_setting(contacts)`
+    contact slots."""
     timestep = timestep_setting(timestep)
     threads = threads_setting(threads)
     name = resolve(backend)
@@ -450,7 +480,9 @@ def make_env(
         return CpuEnv(model_path, motion_cfg, threads=threads, timestep=timestep)
     from mjx_standup.sim.env import StandupEnv
 
-    mjx_env = StandupEnv(model_path, motion_cfg, timestep=timestep)
+    mjx_env = StandupEnv(
+        model_path, motion_cfg, timestep=timestep, max_contacts=contacts
+    )
     if name == "hybrid":
         cpu_env = CpuEnv(model_path, motion_cfg, threads=threads, timestep=timestep)
         return HybridEnv(mjx_env, cpu_env, share, tail_setting(tail))

@@ -100,10 +100,15 @@ class StandupEnv:
         model_path=None,
         motion_cfg: motion.MotionConfig | None = None,
         timestep: float | None = None,
+        max_contacts: int | None = None,
     ):
+        from mjx_standup.sim.cpu_batch import contacts_setting
+
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
         self.model_path = model_path
-        self.mj_model = load_model(model_path, timestep)
+        # MJX's contact slots (C.MJX_MAX_CONTACTS; 0: every slot).
+        self.max_contacts = contacts_setting(max_contacts)
+        self.mj_model = load_model(model_path, timestep, self.max_contacts)
         self.timestep = float(self.mj_model.opt.timestep)
         self.spec = robot_spec(self.mj_model)
         # Under jax.distributed the default device may be another host's: the
