@@ -22,8 +22,14 @@ HERE = os.path.dirname(__file__)
 
 
 def _env(devices: int) -> dict:
+    """The worker's environment: `devices` forced host devices, and LLVM's
+    optimisation off (the sharded MJX programs compile about 10 % faster on the
+    2-core VM; sharding is what is tested here, not the compiler's output)."""
     env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = (
+        f"--xla_force_host_platform_device_count={devices} "
+        "--xla_backend_optimization_level=0"
+    )
     env["MJX_STANDUP_DTYPE"] = "float64"
     env.pop("MJX_STANDUP_DEVICES", None)
     return env
