@@ -347,23 +347,57 @@ def cli(*argv):
     )
 
 
-def test_cli_errors_are_one_line(learned_run, tmp_path, monitored):
-    r = cli("monitor", "--run", learned_run, "--fault", "actuator:left_elbo")
+def cli_here(monkeypatch, *argv):
+    """The command line run in this process (as tests/test_hostile.py runs it),
+    the environment variables it sets restored afterwards: its exit status and
+    what it printed, without a new interpreter importing JAX each time."""
+    import io
+    import types
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from mjx_standup.cli import main
+
+    settings = ("BACKEND", "TIMESTEP", "MJX_SHARE", "MJX_TAIL", "THREADS",
+                "MJX_CONTACTS")  # fmt: skip
+    for key in {"XLA_FLAGS", *(f"MJX_STANDUP_{k}" for k in settings)}:
+        was = os.environ.get(key)
+        monkeypatch.setenv(key, was or "")  # either way restored at teardown
+        if was is None:
+            monkeypatch.delenv(key)
+    err, out = io.StringIO(), io.StringIO()
+    with redirect_stderr(err), redirect_stdout(out):
+        try:
+            status = main(list(argv))
+        except SystemExit as e:  # argparse
+            status = e.code
+    return types.SimpleNamespace(
+        returncode=status, stdout=out.getvalue(), stderr=err.getvalue()
+    )
+
+
+def test_cli_errors_are_one_line(learned_run, tmp_path, monitored, monkeypatch):
+    """In this process (the one-line errors of a new process: tests/test_cli.py)."""
+    r = cli_here(
+        monkeypatch, "monitor", "--run", learned_run, "--fault", "actuator:left_elbo"
+    )
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert "unknown joint 'left_elbo'" in r.stderr and "catalogue" in r.stderr
-    r = cli("monitor", "--run", str(tmp_path / "nope"), "--fault", "none")
+    r = cli_here(monkeypatch, "monitor", "--run", str(tmp_path / "nope"), "--fault",
+                 "none")  # fmt: skip
     assert r.returncode == 2 and "no such run directory" in r.stderr
-    r = cli("monitor", "--run", learned_run, "--fault", "none", "--noise", "nan")
+    r = cli_here(monkeypatch, "monitor", "--run", learned_run, "--fault", "none",
+                 "--noise", "nan")  # fmt: skip
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "finite" in r.stderr and "catastrophic" not in r.stdout
-    r = cli("sweep", "--out", str(tmp_path / "s"), "--deltas", "1.5")
+    r = cli_here(monkeypatch, "sweep", "--out", str(tmp_path / "s"), "--deltas", "1.5")
     assert r.returncode == 2 and "schedule" in r.stderr
     assert not os.path.exists(tmp_path / "s")  # nothing learned or written
-    r = cli("plot", str(tmp_path))
+    r = cli_here(monkeypatch, "plot", str(tmp_path))
     assert r.returncode == 2 and "not a monitoring run" in r.stderr
     out, _ = monitored
-    r = cli("plot", out)
+    r = cli_here(monkeypatch, "plot", out)
     assert r.returncode == 0 and "summary.md" in r.stdout
+    assert "Traceback" not in r.stderr
 
 
 def test_a_sweep_over_settings_is_one_batch_with_the_same_rows(
