@@ -183,6 +183,47 @@ def breakdown(batch: int, contacts: int | None = None) -> dict:
     )
 
 
+def collision_groups(batch: int) -> list[dict]:
+    """Seconds per batched call of each of MJX's collision functions (one per
+    group of geom-type pairs), on `batch` robots at the supine start, and of
+    the whole collision stage: which pairs the collision time goes to."""
+    import jax
+    import mujoco
+    from mujoco.mjx._src import collision_driver
+
+    from mjx_standup.sim.env import EnvParams, StandupEnv
+
+    env = StandupEnv()
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    params = EnvParams.default(joint_noise=math.radians(2.0))
+    d = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params).data
+    m = env.mx
+    one = jax.tree_util.tree_map(lambda x: x[0], d)
+    rows = []
+    for key, contact in collision_driver._contact_groups(m, one).items():
+        fn = collision_driver._COLLISION_FUNC[key.types]
+        geom = contact.geom
+
+        def alone(dd, fn=fn, key=key, geom=geom):
+            return fn(m, dd, key, geom)
+
+        call = jax.jit(jax.vmap(alone))
+        names = [mujoco.mjtGeom(t).name.removeprefix("mjGEOM_") for t in key.types]
+        rows.append(
+            dict(
+                types="-".join(names),
+                pairs=int(geom.shape[0]),
+                contacts=int(fn.ncon * geom.shape[0]),
+                seconds=_median_time(call, d, repeats=10),
+            )
+        )
+    whole = jax.jit(jax.vmap(lambda dd: collision_driver.collision(m, dd)))
+    rows.append(
+        dict(types="whole collision", seconds=_median_time(whole, d, repeats=10))
+    )
+    return rows
+
+
 def play(variant: str, batch: int, base_outcome=None) -> dict:
     import jax
     import jax.numpy as jnp
@@ -262,6 +303,12 @@ def main(argv=None):
         default=None,
         help="MJX contact slots of the breakdown (default: the product's; 0: all)",
     )
+    ap.add_argument(
+        "--collision-groups-batch",
+        type=int,
+        default=0,
+        help="also time each collision function alone on N robots (0: no)",
+    )
     ap.add_argument("--budget", type=float, default=520.0, help="seconds")
     ap.add_argument("--out", default="levers.jsonl")
     args = ap.parse_args(argv)
@@ -294,6 +341,11 @@ def main(argv=None):
                 breakdown_contacts=args.breakdown_contacts,
             )
         )
+    if args.collision_groups_batch:
+        from mjx_standup import set_dtype
+
+        set_dtype("float32")
+        emit(dict(collision_groups=collision_groups(args.collision_groups_batch)))
     base = None
     for v in args.variants.split(","):
         if time.perf_counter() - start > args.budget:

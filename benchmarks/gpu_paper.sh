@@ -256,13 +256,16 @@ profile)
   # the stand-up on MuJoCo C, BENCHMARKS.md) and with both old levers; the C peer.
   # VARIANTS=a,b,... times other variants (benchmarks/gpu_levers.py), and
   # BREAKDOWN=0 leaves the breakdown out (its compiles take about 70 s); BATCH
-  # sets the variants' robots (4,096).
+  # sets the variants' robots (4,096); COLLISION=N times each collision function
+  # alone on N robots first.
   stage c_peer 45 python3 -m benchmarks.bench_sim --batch 4096 --backends mujoco \
     --threads 16 --out runs/gpu/c4096.json
   stage levers $((LIMIT - 90)) python3 -m benchmarks.gpu_levers --batch ${BATCH:-4096} \
     --breakdown-batch 8192 --budget $((LIMIT - 150)) \
     --variants ${VARIANTS:-f32,f32-solver2,f32-both} \
-    $([ "${BREAKDOWN:-1}" = 0 ] && echo --no-breakdown) --out runs/gpu/levers.jsonl
+    $([ "${BREAKDOWN:-1}" = 0 ] && echo --no-breakdown) \
+    $([ -n "${COLLISION:-}" ] && echo --collision-groups-batch "$COLLISION") \
+    --out runs/gpu/levers.jsonl
   ;;
 stream)
   # Issue 12, item 3: no lockstep. The pipe on the host's cores gives the states.

@@ -32,3 +32,11 @@ def test_an_unknown_variant_is_one_line(capsys):
         standup_reliability.main(["--variant", "f32-warp"])
     assert "unknown variant 'f32-warp'" in str(e.value)
     assert "f32-solver2" in str(e.value)
+
+
+def test_a_contact_cap_variant_carries_its_cap_and_its_step():
+    for name, cap in (("f32-dt5-maxcon16", 16), ("f32-dt5-maxcon24", 24)):
+        m = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS[name]))
+        assert m.nnumeric == 1 and m.numeric_data.tolist() == [float(cap)]
+        assert m.opt.timestep == 0.005 and m.npair == load_model().npair
+    assert load_model(variant_xml(VARIANTS["f32-dt5"])).nnumeric == 0
