@@ -102,3 +102,32 @@ def learned_run(sim_env, tiny_states, learn_cfg, tmp_path_factory):
     shutil.copy(tiny_states, d / "states.npz")
     R.learn(str(d), learn_cfg, env=sim_env)
     return str(d)
+
+
+def cli_here(monkeypatch, *argv):
+    """The command line run in this process, the environment variables it sets
+    restored afterwards: its exit status and what it printed, without a new
+    interpreter importing JAX each time (the one-line errors of a new process:
+    tests/test_cli.py)."""
+    import io
+    import types
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from mjx_standup.cli import main
+
+    settings = ("BACKEND", "TIMESTEP", "MJX_SHARE", "MJX_TAIL", "THREADS",
+                "MJX_CONTACTS")  # fmt: skip
+    for key in {"XLA_FLAGS", *(f"MJX_STANDUP_{k}" for k in settings)}:
+        was = os.environ.get(key)
+        monkeypatch.setenv(key, was or "")  # either way restored at teardown
+        if was is None:
+            monkeypatch.delenv(key)
+    err, out = io.StringIO(), io.StringIO()
+    with redirect_stderr(err), redirect_stdout(out):
+        try:
+            status = main(list(argv))
+        except SystemExit as e:  # argparse
+            status = e.code
+    return types.SimpleNamespace(
+        returncode=status, stdout=out.getvalue(), stderr=err.getvalue()
+    )

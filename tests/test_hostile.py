@@ -4,16 +4,13 @@ problem, no traceback, no verdict, every existing file unchanged and no temporar
 file left behind."""
 
 import hashlib
-import io
 import json
 import os
 import shutil
-from contextlib import redirect_stderr, redirect_stdout
 
 import numpy as np
 import pytest
-
-from mjx_standup.cli import main
+from conftest import cli_here
 
 
 @pytest.fixture(scope="module")
@@ -316,18 +313,14 @@ def test_bad_input_is_one_line_and_changes_nothing(
     before = _digest(root)
     monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     monkeypatch.setenv("MJX_STANDUP_BACKEND", "mujoco")
-    err, out = io.StringIO(), io.StringIO()
-    with redirect_stderr(err), redirect_stdout(out):
-        try:
-            status = main(["--backend", "mujoco"] + [a.format(root=root) for a in argv])
-        except SystemExit as e:  # argparse
-            status = e.code
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
-    assert status == 2, (status, lines)
+    argv = [a.format(root=root) for a in argv]
+    r = cli_here(monkeypatch, "--backend", "mujoco", *argv)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, (r.returncode, lines)
     assert len(lines) == 1 and lines[0].startswith("mjx-standup: error:"), lines
     for w in words:
         assert w in lines[0], (w, lines[0])
-    assert "reached" not in out.getvalue()
+    assert "reached" not in r.stdout
     assert _digest(root) == before
     leftovers = [p for p in before if ".tmp" in os.path.basename(p)]
     assert not leftovers

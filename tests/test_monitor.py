@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import cli_here
 from scipy.stats import binomtest
 
 from mjx_standup.learn import counts as M
@@ -344,34 +345,6 @@ def cli(*argv):
         [sys.executable, "-m", "mjx_standup.cli", *argv],
         capture_output=True,
         text=True,
-    )
-
-
-def cli_here(monkeypatch, *argv):
-    """The command line run in this process (as tests/test_hostile.py runs it),
-    the environment variables it sets restored afterwards: its exit status and
-    what it printed, without a new interpreter importing JAX each time."""
-    import io
-    import types
-    from contextlib import redirect_stderr, redirect_stdout
-
-    from mjx_standup.cli import main
-
-    settings = ("BACKEND", "TIMESTEP", "MJX_SHARE", "MJX_TAIL", "THREADS",
-                "MJX_CONTACTS")  # fmt: skip
-    for key in {"XLA_FLAGS", *(f"MJX_STANDUP_{k}" for k in settings)}:
-        was = os.environ.get(key)
-        monkeypatch.setenv(key, was or "")  # either way restored at teardown
-        if was is None:
-            monkeypatch.delenv(key)
-    err, out = io.StringIO(), io.StringIO()
-    with redirect_stderr(err), redirect_stdout(out):
-        try:
-            status = main(list(argv))
-        except SystemExit as e:  # argparse
-            status = e.code
-    return types.SimpleNamespace(
-        returncode=status, stdout=out.getvalue(), stderr=err.getvalue()
     )
 
 

@@ -419,8 +419,8 @@ def describe(env) -> str:
         return threads
     import jax
 
+    n = mjx_contacts(env)
     mjx = f"MJX on {jax.devices()[0]}"
-    n = getattr(getattr(env, "mjx", env), "max_contacts", 0)
     mjx += f" ({n} contact slots" if n else " (every contact slot"
     if env.backend == "hybrid":
         return f"{mjx}, {env.share:.0%} of each batch) + {threads}"

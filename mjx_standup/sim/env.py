@@ -32,6 +32,7 @@ from mjx_standup.sim import constants as C
 from mjx_standup.sim import motion, task
 from mjx_standup.sim.actions import decode
 from mjx_standup.sim.base import load_model, robot_spec
+from mjx_standup.sim.cpu_batch import contacts_setting
 from mjx_standup.sim.faults import FaultParams
 from mjx_standup.sim.robots import full_precision
 
@@ -102,8 +103,6 @@ class StandupEnv:
         timestep: float | None = None,
         max_contacts: int | None = None,
     ):
-        from mjx_standup.sim.cpu_batch import contacts_setting
-
         self.motion = motion.MotionConfig() if motion_cfg is None else motion_cfg
         self.model_path = model_path
         # MJX's contact slots (C.MJX_MAX_CONTACTS; 0: every slot).
