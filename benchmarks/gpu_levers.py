@@ -123,27 +123,34 @@ def _median_time(fn, *args, repeats=20):
     return statistics.median(times)
 
 
-def breakdown(batch: int, contacts: int | None = None) -> dict:
-    """Seconds per batched call of each MJX stage, on robots mid stand-up, with
-    `contacts` MJX contact slots (None: the product's default; 0: every slot)."""
+def _robots(batch: int, actions: int, contacts: int | None = None):
+    """(the MJX environment, the data of `batch` robots, ±2° joint noise, after
+    the first `actions` scripted actions: 0 is the supine start)."""
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
-    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
 
     from mjx_standup.sim.env import EnvParams, StandupEnv
     from mjx_standup.sim.scripted import SCRIPTED
 
     env = StandupEnv(max_contacts=contacts)
-    m = env.mx
     params = EnvParams.default(joint_noise=math.radians(2.0))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None)))
-    state = reset(keys, params)
-    for a in SCRIPTED[:6]:
+    for a in SCRIPTED[:actions]:
         state = step(state, jnp.full(batch, a, jnp.int32), params)
-    d = state.data
+    return env, state.data
+
+
+def breakdown(batch: int, contacts: int | None = None) -> dict:
+    """Seconds per batched call of each MJX stage, on robots mid stand-up, with
+    `contacts` MJX contact slots (None: the product's default; 0: every slot)."""
+    import jax
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+
+    env, d = _robots(batch, actions=6, contacts=contacts)
+    m = env.mx
 
     def smooth_part(d):
         d = smooth.kinematics(m, d)
@@ -191,12 +198,7 @@ def collision_groups(batch: int) -> list[dict]:
     import mujoco
     from mujoco.mjx._src import collision_driver
 
-    from mjx_standup.sim.env import EnvParams, StandupEnv
-
-    env = StandupEnv()
-    keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    params = EnvParams.default(joint_noise=math.radians(2.0))
-    d = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params).data
+    env, d = _robots(batch, actions=0)
     m = env.mx
     one = jax.tree_util.tree_map(lambda x: x[0], d)
     rows = []
