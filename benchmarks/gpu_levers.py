@@ -45,6 +45,8 @@ class Variant:
     # Physics time step in seconds (model: 0.002); it must divide the 50 ms
     # control period, whose substeps are round(0.05 / timestep).
     timestep: float | None = None
+    solver: str | None = None  # "CG" or "NEWTON" (model: Newton)
+    cone: str | None = None  # "ELLIPTIC" or "PYRAMIDAL" (model: pyramidal)
 
 
 V = Variant
@@ -74,6 +76,21 @@ VARIANTS = {
     "f32-dt5-maxcon24": V(max_contact_points=24, timestep=0.005),
     "f32-dt5-maxcon32": V(max_contact_points=32, timestep=0.005),
     "f32-maxcon16-solver2": V(iterations=2, ls_iterations=4, max_contact_points=16),
+    # MJX's broad phase: in each group of self-collision pairs one collision
+    # function handles (3 box-box, 8 capsule-box, 7 capsule-capsule), keep the N
+    # whose bounding spheres are nearest. For speed only: under random actions a
+    # touching pair ranks up to 3 (box-box), 6 (capsule-box) and 5
+    # (capsule-capsule) on MuJoCo C, so these caps lose self-collision contacts
+    # (benchmarks/contact_counts.py, docs/results/standup/contact_counts_dt5.json).
+    "f32-maxcon16-maxpairs1": V(max_contact_points=16, max_geom_pairs=1),
+    "f32-maxcon16-maxpairs2": V(max_contact_points=16, max_geom_pairs=2),
+    "f32-maxcon16-maxpairs1-solver2": V(
+        iterations=2, ls_iterations=4, max_contact_points=16, max_geom_pairs=1
+    ),
+    # The solver's other forms: conjugate gradient (no Hessian to factor) and
+    # elliptic friction cones (3 rows a contact, not 4).
+    "f32-maxcon16-cg": V(max_contact_points=16, solver="CG"),
+    "f32-maxcon16-elliptic": V(max_contact_points=16, cone="ELLIPTIC"),
 }
 
 
@@ -90,6 +107,10 @@ def variant_xml(v: Variant) -> str:
         spec.option.ls_iterations = v.ls_iterations
     if v.timestep is not None:
         spec.option.timestep = C.check_timestep(v.timestep)
+    if v.solver is not None:
+        spec.option.solver = getattr(mujoco.mjtSolver, f"mjSOL_{v.solver}")
+    if v.cone is not None:
+        spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{v.cone}")
     if not v.pairs:
         for p in list(spec.pairs):
             spec.delete(p)
@@ -229,6 +250,7 @@ def collision_groups(batch: int) -> list[dict]:
 def play(variant: str, batch: int, base_outcome=None) -> dict:
     import jax
     import jax.numpy as jnp
+    import mujoco
 
     from mjx_standup import set_dtype
     from mjx_standup.sim import task
@@ -272,6 +294,8 @@ def play(variant: str, batch: int, base_outcome=None) -> dict:
         model_iterations=int(env.mj_model.opt.iterations),
         model_ls_iterations=int(env.mj_model.opt.ls_iterations),
         model_pairs=int(env.mj_model.npair),
+        model_solver=mujoco.mjtSolver(int(env.mj_model.opt.solver)).name,
+        model_cone=mujoco.mjtCone(int(env.mj_model.opt.cone)).name,
         contacts_per_robot=int(np.asarray(state.data._impl.contact.dist).shape[-1]),
         batch=batch,
         compile_s=compile_s,
@@ -353,7 +377,11 @@ def main(argv=None):
         if time.perf_counter() - start > args.budget:
             emit(dict(skipped=v, reason="budget"))
             continue
-        row, outcome = play(v, args.batch, base)
+        try:
+            row, outcome = play(v, args.batch, base)
+        except Exception as e:  # one variant's failure must not lose the others
+            emit(dict(variant=v, error=f"{type(e).__name__}: {e}"[:500]))
+            continue
         if base is None:
             base = outcome
         emit(row)

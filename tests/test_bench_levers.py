@@ -40,3 +40,31 @@ def test_a_contact_cap_variant_carries_its_cap_and_its_step():
         assert m.nnumeric == 1 and m.numeric_data.tolist() == [float(cap)]
         assert m.opt.timestep == 0.005 and m.npair == load_model().npair
     assert load_model(variant_xml(VARIANTS["f32-dt5"])).nnumeric == 0
+
+
+def test_the_solver_variants_change_the_solver_or_the_cone_only():
+    base = load_model()
+    assert (base.opt.solver, base.opt.cone) == (
+        mujoco.mjtSolver.mjSOL_NEWTON,
+        mujoco.mjtCone.mjCONE_PYRAMIDAL,
+    )
+    cg = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-cg"]))
+    assert (cg.opt.solver, cg.opt.cone) == (
+        mujoco.mjtSolver.mjSOL_CG,
+        mujoco.mjtCone.mjCONE_PYRAMIDAL,
+    )
+    el = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-elliptic"]))
+    assert (el.opt.solver, el.opt.cone) == (
+        mujoco.mjtSolver.mjSOL_NEWTON,
+        mujoco.mjtCone.mjCONE_ELLIPTIC,
+    )
+    for m in (cg, el):
+        assert m.numeric_data.tolist() == [16.0] and m.npair == base.npair
+        assert m.opt.iterations == base.opt.iterations
+
+
+def test_a_pair_cap_variant_carries_both_caps():
+    m = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-maxpairs2"]))
+    names = [m.numeric(i).name for i in range(m.nnumeric)]
+    caps = dict(zip(names, m.numeric_data.tolist()))
+    assert caps == {"max_contact_points": 16.0, "max_geom_pairs": 2.0}

@@ -82,3 +82,52 @@ def test_environments_take_the_setting_and_run_files_can_name_it(monkeypatch):
         with pytest.raises(ValueError, match="whole number >= 0"):
             contacts_setting(bad)
     assert math.isclose(load_model(None, 0.005, 16).opt.timestep, 0.005)
+
+
+_PLATES = """<mujoco><worldbody><geom type="plane" size="5 5 .1" pos="0 0 -1"/>
+<body><freejoint/><geom type="box" size="1 1 .01"/></body>
+<body pos="2.1 0 0"><freejoint/><geom type="box" size="1 1 .01"/></body>
+<body pos=".95 .95 .059"><freejoint/><geom type="box" size=".05 .05 .05"/></body>
+</worldbody>%s</mujoco>"""
+
+
+def _mjx_touching(cap: int) -> set[tuple[int, int]]:
+    """The geom pairs MJX's collision finds touching under max_geom_pairs=cap."""
+    import jax
+    from mujoco import mjx
+
+    custom = f'<custom><numeric name="max_geom_pairs" data="{cap}"/></custom>'
+    m = mujoco.MjModel.from_xml_string(_PLATES % custom)
+    mx, dx = mjx.put_model(m), mjx.make_data(m)
+    dx = jax.jit(lambda mx, dx: mjx.collision(mx, mjx.kinematics(mx, dx)))(mx, dx)
+    c = dx._impl.contact
+    return {
+        tuple(sorted(map(int, g)))
+        for g, dist in zip(np.asarray(c.geom), np.asarray(c.dist))
+        if dist < 0
+    }
+
+
+def test_the_broad_phase_rank_is_the_cap_mjx_needs():
+    """Two 2 m plates 10 cm apart and a 10 cm cube on a corner of the first: by
+    bounding spheres the plates (not touching) are nearest, the touching
+    plate–cube pair second. contact_counts ranks it 2, and MJX itself loses that
+    contact with max_geom_pairs=1 and keeps it with 2; the floor's group is not
+    culled, so it is not ranked."""
+    from benchmarks.contact_counts import pair_groups, worst_ranks
+
+    m = mujoco.MjModel.from_xml_string(_PLATES % "")
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    groups = pair_groups(m)
+    assert list(groups) == ["BOX-BOX"]
+    assert sorted(map(tuple, groups["BOX-BOX"].tolist())) == [(1, 2), (1, 3), (2, 3)]
+    touching = {
+        (int(d.contact.geom1[i]), int(d.contact.geom2[i])) for i in range(d.ncon)
+    }
+    assert touching == {(1, 3)}
+    assert worst_ranks(m, d, groups) == {"BOX-BOX": 2}
+    assert _mjx_touching(1) == set() and _mjx_touching(2) == {(1, 3)}
+    d.qpos[14:17] = (0.3, 0.3, 0.5)  # lift the cube: nothing of the group touches
+    mujoco.mj_forward(m, d)
+    assert worst_ranks(m, d, groups) == {"BOX-BOX": 0}
