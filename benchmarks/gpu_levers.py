@@ -13,7 +13,9 @@ without breaking the stand-up: one script for one device call.
    computed physics steps/s (every robot steps until the slowest has settled),
    the goal rate, and the robots whose outcome differs from the base variant's.
    Variants run in the order given until `--budget` seconds have passed; every
-   result is appended to `--out` as one JSON line when it is done.
+   result is appended to `--out` as one JSON line when it is done. `NAME@N`
+   plays a variant on N robots instead of `--batch` (a batch-size scan: its
+   robots are other draws, so it is compared with the base by goal rate only).
 
     python -m benchmarks.gpu_levers --batch 8192 --out levers.jsonl \
         --variants f32,f32-solver1,f32-nopairs,f32-both,f64
@@ -247,6 +249,18 @@ def collision_groups(batch: int) -> list[dict]:
     return rows
 
 
+def variant_batch(item: str, batch: int) -> tuple[str, int]:
+    """(variant, robots) of a `--variants` item: `NAME` or `NAME@N`."""
+    name, _, n = item.partition("@")
+    if name not in VARIANTS:
+        raise SystemExit(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
+    if not n:
+        return name, batch
+    if not n.isdigit() or int(n) < 1:
+        raise SystemExit(f"variant {item!r}: the robots after '@' must be a count >= 1")
+    return name, int(n)
+
+
 def play(variant: str, batch: int, base_outcome=None) -> dict:
     import jax
     import jax.numpy as jnp
@@ -338,6 +352,8 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=520.0, help="seconds")
     ap.add_argument("--out", default="levers.jsonl")
     args = ap.parse_args(argv)
+    # Every item checked before the first compile.
+    items = [variant_batch(i, args.batch) for i in args.variants.split(",")]
     start = time.perf_counter()
     import jax
     import mujoco
@@ -373,16 +389,16 @@ def main(argv=None):
         set_dtype("float32")
         emit(dict(collision_groups=collision_groups(args.collision_groups_batch)))
     base = None
-    for v in args.variants.split(","):
+    for v, batch in items:
         if time.perf_counter() - start > args.budget:
-            emit(dict(skipped=v, reason="budget"))
+            emit(dict(skipped=v, batch=batch, reason="budget"))
             continue
         try:
-            row, outcome = play(v, args.batch, base)
+            row, outcome = play(v, batch, base if batch == args.batch else None)
         except Exception as e:  # one variant's failure must not lose the others
             emit(dict(variant=v, error=f"{type(e).__name__}: {e}"[:500]))
             continue
-        if base is None:
+        if base is None and batch == args.batch:
             base = outcome
         emit(row)
 

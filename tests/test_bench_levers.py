@@ -68,3 +68,20 @@ def test_a_pair_cap_variant_carries_both_caps():
     names = [m.numeric(i).name for i in range(m.nnumeric)]
     caps = dict(zip(names, m.numeric_data.tolist()))
     assert caps == {"max_contact_points": 16.0, "max_geom_pairs": 2.0}
+
+
+def test_a_variant_item_may_name_its_robots_and_bad_items_are_one_line():
+    from benchmarks.gpu_levers import main, variant_batch
+
+    assert variant_batch("f32-maxcon16", 4096) == ("f32-maxcon16", 4096)
+    assert variant_batch("f32-maxcon16@16384", 4096) == ("f32-maxcon16", 16384)
+    for bad, words in (
+        ("f32-warp@8", "unknown variant 'f32-warp'"),
+        ("f32@0", "count >= 1"),
+        ("f32@many", "count >= 1"),
+    ):
+        with pytest.raises(SystemExit, match=words):
+            variant_batch(bad, 4096)
+    # A bad item stops the run before anything is compiled or written.
+    with pytest.raises(SystemExit, match="f32-warp"):
+        main(["--variants", "f32,f32-warp", "--out", "/nonexistent/x.jsonl"])
