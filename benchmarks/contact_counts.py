@@ -83,13 +83,16 @@ def worst_ranks(
 
 
 def _counting(
-    batch: CpuBatch, stride: int, counts: list[int], ranks: list[dict] | None = None
+    batch: CpuBatch,
+    stride: int,
+    counts: list[int],
+    ranks: list[dict],
+    groups: dict[str, np.ndarray],
 ) -> None:
     """Wrap the batch's rollout so that each recorded state's contacts count
-    (and, with `ranks`, its groups' worst touching ranks are recorded)."""
+    and its groups' worst touching ranks are recorded."""
     rollout = batch.sim.rollout
     data = mujoco.MjData(batch.model)
-    groups = pair_groups(batch.model)
 
     def roll(n, control, record, ids):
         out = rollout(n, control=control, record=("qpos",), ids=ids)
@@ -99,8 +102,7 @@ def _counting(
                 data.qpos[:] = q
                 mujoco.mj_forward(batch.model, data)
                 counts.append(int(data.ncon))
-                if ranks is not None:
-                    ranks.append(worst_ranks(batch.model, data, groups))
+                ranks.append(worst_ranks(batch.model, data, groups))
         return out
 
     batch.sim.rollout = roll
@@ -153,7 +155,8 @@ def main(argv=None) -> dict:
         )
         counts: list[int] = []
         ranks: list[dict] = []
-        _counting(batch, args.stride, counts, ranks)
+        groups = pair_groups(batch.model)
+        _counting(batch, args.stride, counts, ranks, groups)
         if name == "scripted":
             for a in SCRIPTED:
                 batch.step(np.full(args.robots, a))
@@ -164,7 +167,7 @@ def main(argv=None) -> dict:
                 acts[acts == C.RESET_ACTION] = 0
                 batch.step(acts)
         result[name] = _summary(counts)
-        result[name]["pair_groups"] = _rank_summary(ranks, pair_groups(batch.model))
+        result[name]["pair_groups"] = _rank_summary(ranks, groups)
     result["seconds"] = time.perf_counter() - t0
     print(json.dumps({k: v for k, v in result.items() if k != "args"}))
     if args.out:
