@@ -32,8 +32,7 @@ from mjx_standup.sim.scripted import SCRIPTED
 
 
 def rollout(env, batch: int) -> dict:
-    from mjx_standup.learn.loop import per_robot
-    from mjx_standup.sim.env import EnvParams
+    from mjx_standup.sim.env import EnvParams, per_robot
 
     reset = shard.robot_program(jax.vmap(env.reset))
     step = shard.robot_program(jax.vmap(env.step))

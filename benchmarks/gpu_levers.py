@@ -268,7 +268,7 @@ def play(variant: str, batch: int, base_outcome=None) -> dict:
 
     from mjx_standup import set_dtype
     from mjx_standup.sim import task
-    from mjx_standup.sim.env import EnvParams, StandupEnv
+    from mjx_standup.sim.env import EnvParams, StandupEnv, per_robot
     from mjx_standup.sim.scripted import SCRIPTED
 
     v = VARIANTS[variant]
@@ -279,7 +279,7 @@ def play(variant: str, batch: int, base_outcome=None) -> dict:
     env = StandupEnv(model_path=path, max_contacts=v.max_contact_points or 0)
     rng = np.random.default_rng(0)
     one = EnvParams.default(joint_noise=math.radians(2.0))
-    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * batch), one)
+    params = per_robot(one, batch)
     params = dataclasses.replace(
         params,
         friction_scale=jnp.asarray(rng.uniform(0.8, 1.2, batch), jnp.float32),

@@ -42,12 +42,12 @@ def setup(env, seed, robots, noise_deg, friction):
     import jax
     import jax.numpy as jnp
 
-    from mjx_standup.sim.env import EnvParams
+    from mjx_standup.sim.env import EnvParams, per_robot
 
     rng = np.random.default_rng(seed)
     frictions = rng.uniform(1 - friction, 1 + friction, robots)
     one = EnvParams.default(joint_noise=math.radians(noise_deg))
-    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * robots), one)
+    params = per_robot(one, robots)
     params = dataclasses.replace(
         params, friction_scale=jnp.asarray(frictions, jnp.float32)
     )

@@ -142,3 +142,21 @@ def test_perturbed_robots_stand_up_in_mjx_and_in_mujoco_c_alike(batch):
             out = cpu.step(a)
             assert height[row, t] == pytest.approx(cpu.data.qpos[2], abs=0.02), t
         assert out == task.GOAL
+
+
+def test_per_robot_repeats_every_leaf_in_one_broadcast():
+    """per_robot gives the arrays `jnp.stack([x] * n)` gives, as one broadcast a
+    leaf: no concatenation of n operands (which took XLA minutes to compile at
+    16,384 robots)."""
+    from mjx_standup.sim.env import per_robot
+
+    one = EnvParams.default(parse_fault("partial:both_knees:0.5"), 0.03, 1.1)
+    got = per_robot(one, 3)
+    want = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 3), one)
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    jaxpr = jax.make_jaxpr(lambda p: per_robot(p, 16384))(one)
+    prims = {e.primitive.name for e in jaxpr.jaxpr.eqns}
+    assert prims == {"broadcast_in_dim"}
+    assert len(jaxpr.jaxpr.eqns) == len(jax.tree_util.tree_leaves(one))

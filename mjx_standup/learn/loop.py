@@ -54,7 +54,7 @@ from mjx_standup.learn import qlearn
 from mjx_standup.learn.mapper import INIT_STATE, HostMapper, StateTable, map_states
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
-from mjx_standup.sim.env import EnvParams, StandupEnv
+from mjx_standup.sim.env import EnvParams, StandupEnv, per_robot
 from mjx_standup.sim.scripted import SCRIPTED
 
 # Episode end codes, per robot.
@@ -498,13 +498,6 @@ def _stream_fn(env: StandupEnv, max_steps: int, rewards: Rewards, slots: int,
     in_specs = (robots, shared, robots, robots) + (shared,) * 5 + (robots, shared)
     out_specs = (P(None, shard.AXIS), P(shard.AXIS))
     return shard.program(rb.full_precision(run), mesh, in_specs, out_specs)
-
-
-def per_robot(params: EnvParams, batch: int) -> EnvParams:
-    """EnvParams with every leaf repeated along a leading batch axis."""
-    return jax.tree_util.tree_map(
-        lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params
-    )
 
 
 def play(

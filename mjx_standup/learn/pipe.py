@@ -40,7 +40,7 @@ from mjx_standup.learn.mapper import INIT_STATE, Grid, StateTable, default_cells
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim import task
-from mjx_standup.sim.env import EnvParams, StandupEnv
+from mjx_standup.sim.env import EnvParams, StandupEnv, per_robot
 from mjx_standup.sim.scripted import SCRIPTED
 
 SPECIAL = ("fallen", "collided", "far", "goal")
@@ -106,7 +106,7 @@ def _perturbations(cfg: PipeConfig):
         k_fric, (cfg.repetitions,), minval=1 - jitter, maxval=1 + jitter
     )
     base = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
-    params = jax.tree_util.tree_map(lambda x: jnp.stack([x] * cfg.repetitions), base)
+    params = per_robot(base, cfg.repetitions)
     return keys, dataclasses.replace(params, friction_scale=fric)
 
 

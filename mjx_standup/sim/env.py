@@ -55,6 +55,17 @@ class EnvParams:
         )
 
 
+def per_robot(params: EnvParams, batch: int) -> EnvParams:
+    """EnvParams with every leaf repeated along a leading batch axis.
+
+    One broadcast a leaf: `jnp.stack([x] * batch)` gives the same arrays but
+    compiles a concatenation of `batch` operands (on the VM over two minutes a
+    leaf at 16,384 robots)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params
+    )
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class EnvState:
