@@ -93,6 +93,9 @@ VARIANTS = {
     # elliptic friction cones (3 rows a contact, not 4).
     "f32-maxcon16-cg": V(max_contact_points=16, solver="CG"),
     "f32-maxcon16-elliptic": V(max_contact_points=16, cone="ELLIPTIC"),
+    # For timing only, the most that making the self-collision pairs cheaper can
+    # buy: the cap without the 18 pairs (self-collision would go unseen).
+    "f32-maxcon16-nopairs": V(max_contact_points=16, pairs=False),
 }
 
 

@@ -70,6 +70,13 @@ def test_a_pair_cap_variant_carries_both_caps():
     assert caps == {"max_contact_points": 16.0, "max_geom_pairs": 2.0}
 
 
+def test_the_cap_without_pairs_variant_drops_the_pairs_and_keeps_the_cap():
+    m = mujoco.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-nopairs"]))
+    assert m.npair == 0 and load_model().npair == 18
+    assert m.numeric_data.tolist() == [16.0]
+    assert (m.ngeom, m.opt.iterations) == (load_model().ngeom, 4)
+
+
 def test_a_variant_item_may_name_its_robots_and_bad_items_are_one_line():
     from benchmarks.gpu_levers import main, variant_batch
 
