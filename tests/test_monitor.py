@@ -321,6 +321,13 @@ def test_episode_ends_equal_a_loop_over_the_episodes():
     counts = [e["episodes"] for e in got]
     assert counts == sorted(counts, reverse=True)
     assert L.episode_ends(rec, top=2) == got[:2]
+    # The batch summary: outcomes as the loop above, the longest episode's steps.
+    summary = L.episode_summary(rec)
+    ends = {}
+    for (end, *_), n in want.items():
+        ends[end] = ends.get(end, 0) + n
+    assert {k: v for k, v in summary["outcomes"].items() if v} == ends
+    assert summary["longest"] == max(valid[:, b].sum() for b in range(B))
 
 
 def test_scripted_outcomes_are_the_single_robot_physics():

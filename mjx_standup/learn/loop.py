@@ -903,12 +903,14 @@ def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=N
 
 
 def episode_summary(rec: Episodes) -> dict:
-    """Per batch: outcome counts and mean return over the B episodes."""
+    """Per batch: outcome counts, mean return and the longest episode's steps
+    over the B episodes (a batch on MJX runs until its longest episode ends)."""
     r, valid = np.asarray(rec.r), np.asarray(rec.valid)
     ret = (r * valid).sum(0)
     _, last = _episode_end(rec)
     counts = {name: int((last == k).sum()) for k, name in enumerate(END_NAMES)}
-    return dict(outcomes=counts, mean_return=float(ret.mean()))
+    longest = int(valid.sum(0).max()) if valid.size else 0
+    return dict(outcomes=counts, mean_return=float(ret.mean()), longest=longest)
 
 
 def _episode_end(rec: Episodes) -> tuple[np.ndarray, np.ndarray]:
