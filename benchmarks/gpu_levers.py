@@ -49,6 +49,8 @@ class Variant:
     timestep: float | None = None
     solver: str | None = None  # "CG" or "NEWTON" (model: Newton)
     cone: str | None = None  # "ELLIPTIC" or "PYRAMIDAL" (model: pyramidal)
+    pair_condim: int | None = None  # the self-collision pairs' condim (model: 3)
+    sensor: bool = True  # the torso quaternion sensor (the task reads xmat)
 
 
 V = Variant
@@ -96,6 +98,13 @@ VARIANTS = {
     # For timing only, the most that making the self-collision pairs cheaper can
     # buy: the cap without the 18 pairs (self-collision would go unseen).
     "f32-maxcon16-nopairs": V(max_contact_points=16, pairs=False),
+    # The issue's other levers under the cap: the self-collision pairs without
+    # friction (condim 1: one row a contact, not four; a self-collision ends the
+    # episode), no joint friction loss (18 rows fewer: a physics change), and the
+    # one sensor off (nothing reads it).
+    "f32-maxcon16-paircondim1": V(max_contact_points=16, pair_condim=1),
+    "f32-maxcon16-nofrictionloss": V(max_contact_points=16, frictionloss=False),
+    "f32-maxcon16-nosensor": V(max_contact_points=16, sensor=False),
 }
 
 
@@ -119,9 +128,14 @@ def variant_xml(v: Variant) -> str:
     if not v.pairs:
         for p in list(spec.pairs):
             spec.delete(p)
+    if v.pair_condim is not None:
+        for p in spec.pairs:
+            p.condim = v.pair_condim
     if not v.frictionloss:
         for j in spec.joints:
             j.frictionloss = 0.0
+    if not v.sensor:
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
     for name in ("max_contact_points", "max_geom_pairs"):
         value = getattr(v, name)
         if value is not None:

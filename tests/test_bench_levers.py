@@ -92,3 +92,20 @@ def test_a_variant_item_may_name_its_robots_and_bad_items_are_one_line():
     # A bad item stops the run before anything is compiled or written.
     with pytest.raises(SystemExit, match="f32-warp"):
         main(["--variants", "f32,f32-warp", "--out", "/nonexistent/x.jsonl"])
+
+
+def test_the_pair_condim_friction_loss_and_sensor_variants_change_that_only():
+    import mujoco as mj
+
+    base = load_model()
+    cd1 = mj.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-paircondim1"]))
+    assert set(cd1.pair_dim) == {1} and set(base.pair_dim) == {3}
+    assert set(cd1.geom_condim) == set(base.geom_condim) == {3}  # the floor's stays
+    nfl = mj.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-nofrictionloss"]))
+    assert base.dof_frictionloss.max() > 0 and nfl.dof_frictionloss.max() == 0
+    ns = mj.MjModel.from_xml_path(variant_xml(VARIANTS["f32-maxcon16-nosensor"]))
+    bit = int(mj.mjtDisableBit.mjDSBL_SENSOR)
+    assert ns.opt.disableflags & bit and not base.opt.disableflags & bit
+    assert ns.opt.disableflags & ~bit == base.opt.disableflags  # eulerdamp stays off
+    for m in (cd1, nfl, ns):
+        assert m.numeric_data.tolist() == [16.0] and m.npair == base.npair
