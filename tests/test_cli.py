@@ -325,3 +325,5 @@ def test_the_learning_progress_line_names_a_hybrid_batchs_halves(capsys):
     one_side = dict(split, mujoco_robots=0)  # share 1: no halves to compare
     learn_progress(2, 2, dict(line, split=one_side))
     assert "MJX" not in capsys.readouterr().err
+    learn_progress(2, 2, dict(line, longest=30))  # the batch's longest episode
+    assert "return 12.3  longest 30  5.0 ep/s" in capsys.readouterr().err

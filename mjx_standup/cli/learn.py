@@ -66,9 +66,11 @@ def learn_progress(done, total, line):
         halves = halves.replace(
             " |", f" + {split['tail_robots']} on C {split['tail_s']:.1f} s |"
         )
+    # The longest episode's actions: an MJX batch lasts until it ends.
+    longest = f"  longest {line['longest']}" if "longest" in line else ""
     print(
         f"\r  [{bar:<30}] batch {done}/{total}  episodes {line['episodes']}  "
-        f"{mix}  return {line['mean_return']:.1f}  "
+        f"{mix}  return {line['mean_return']:.1f}{longest}  "
         f"{line['episodes_per_s']:.1f} ep/s{halves}   ",
         end="\n" if done == total else "",
         file=sys.stderr,
