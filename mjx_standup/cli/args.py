@@ -83,6 +83,18 @@ def contacts(text: str) -> int:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def fault(text: str) -> str:
+    """A fault specification that sim.faults parses (not one resolved on a
+    learned policy, such as action:top1)."""
+    from mjx_standup.sim.faults import FaultError, parse_fault
+
+    try:
+        parse_fault(text)
+    except FaultError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text.strip()
+
+
 def share(text: str) -> float:
     """A fraction in the closed interval [0, 1]."""
     value = _float(text)

@@ -20,6 +20,7 @@ from mjx_standup.cli.args import (
     PRESET_NAMES,
     action_list,
     count,
+    fault,
     finite,
     nonnegative,
     seed,
@@ -95,6 +96,7 @@ def cmd_statespace(args) -> int:
             prefixes=args.prefixes,
             actions=args.actions,
             far_first=False if args.goal_first else None,
+            fault=args.fault,
         ).items()
         if v is not None
     }
@@ -126,7 +128,7 @@ def _given(args) -> dict:
 
     values = {}
     for name in ("episodes", "batch", "max_steps", "seed", "checkpoint_every",
-                 "slots", "warm_episodes"):  # fmt: skip
+                 "slots", "warm_episodes", "fault"):  # fmt: skip
         v = getattr(args, name)
         if v is not None:
             values[name] = v
@@ -197,6 +199,13 @@ def add_commands(sub) -> None:
         action="store_true",
         help="map a state near the goal to goal even when it is far from every "
         "stored state (the reference: far wins)",
+    )
+    s.add_argument(
+        "--fault",
+        type=fault,
+        metavar="SPEC",
+        help="the robots' fault, e.g. actuator:left_elbow (default none): a pipe "
+        "of a faulty robot, to learn again on it (docs/COMMANDS.md)",
     )
     s.add_argument("--force", action="store_true", help="replace RUN/states.npz")
     s.add_argument(
@@ -270,6 +279,13 @@ def add_commands(sub) -> None:
         type=count(),
         dest="checkpoint_every",
         help="batches between checkpoints (10)",
+    )
+    r.add_argument(
+        "--fault",
+        type=fault,
+        metavar="SPEC",
+        help="the robot's fault while it learns, e.g. actuator:left_elbow "
+        "(default none; docs/COMMANDS.md)",
     )
     r.add_argument("--resume", action="store_true", help="continue RUN")
     r.add_argument(

@@ -55,6 +55,7 @@ from mjx_standup.learn.mapper import INIT_STATE, HostMapper, StateTable, map_sta
 from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim.env import EnvParams, StandupEnv, per_robot
+from mjx_standup.sim.faults import parse_fault
 from mjx_standup.sim.scripted import SCRIPTED
 
 # Episode end codes, per robot.
@@ -141,6 +142,9 @@ class LearnParams:
     epsilon_action_decay: float = 1.0
     record_prefix: bool = False  # record the scripted prefix steps (reference: no)
     warm_counts: bool = False  # add the warm-start transitions to M (reference: no)
+    # The robot learns with this fault (sim.faults; "none": the paper): learning
+    # again on a faulty robot, the paper's future-work outer loop.
+    fault: str = "none"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +172,7 @@ class LearnConfig(LearnShape, LearnParams):
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        parse_fault(self.fault)  # FaultError (a ValueError) naming the problem
         if not self.joint_noise_deg >= 0:
             raise ValueError(f"joint_noise_deg must be ≥ 0, got {self.joint_noise_deg}")
         if (
@@ -881,7 +886,9 @@ def _tables_of(values, group):
 
 def play_batch(env, cfg: LearnConfig, key, q, epsilon, table, grid, start_mode=None):
     """The `Episodes` record of one batch ([T, B] per field); ε one number or [B]."""
-    params = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
+    params = EnvParams.default(
+        parse_fault(cfg.fault), joint_noise=math.radians(cfg.joint_noise_deg)
+    )
     if start_mode is None:
         start_mode = 1 if cfg.prefix_starts else 0
     return play(

@@ -41,6 +41,7 @@ from mjx_standup.sim import constants as C
 from mjx_standup.sim import robots as rb
 from mjx_standup.sim import task
 from mjx_standup.sim.env import EnvParams, StandupEnv, per_robot
+from mjx_standup.sim.faults import parse_fault
 from mjx_standup.sim.scripted import SCRIPTED
 
 SPECIAL = ("fallen", "collided", "far", "goal")
@@ -59,6 +60,9 @@ class PipeConfig:
     # The mapping's precedence, stored with the states: far overrides goal (the
     # reference's rule) or, False, goal overrides far (mapper.map_states).
     far_first: bool = True
+    # The robots' fault (sim.faults; "none": the paper): a pipe of a faulty
+    # robot, for learning again on it (the paper's future-work outer loop).
+    fault: str = "none"
 
     def action_ids(self) -> np.ndarray:
         if self.actions is None:
@@ -78,6 +82,7 @@ class PipeConfig:
             raise ValueError("repetitions and chunk must be ≥ 1")
         if self.joint_noise_deg < 0 or not 0 <= self.friction_jitter < 1:
             raise ValueError("joint_noise_deg must be ≥ 0, friction_jitter in [0, 1)")
+        parse_fault(self.fault)  # FaultError (a ValueError) naming the problem
         if self.margin < 0:
             raise ValueError(f"margin must be ≥ 0, got {self.margin}")
 
@@ -105,7 +110,9 @@ def _perturbations(cfg: PipeConfig):
     fric = jax.random.uniform(
         k_fric, (cfg.repetitions,), minval=1 - jitter, maxval=1 + jitter
     )
-    base = EnvParams.default(joint_noise=math.radians(cfg.joint_noise_deg))
+    base = EnvParams.default(
+        parse_fault(cfg.fault), joint_noise=math.radians(cfg.joint_noise_deg)
+    )
     params = per_robot(base, cfg.repetitions)
     return keys, dataclasses.replace(params, friction_scale=fric)
 
@@ -352,13 +359,14 @@ def _samples_c(cfg: PipeConfig, env, progress, done: Parts):
     r, actions = cfg.repetitions, np.asarray(cfg.action_ids())
     noise, _ = jax.jit(jax.vmap(initial_noise))(keys, params.joint_noise)
     fric = np.asarray(params.friction_scale)
-    lead = env.batch(r, friction=fric)
+    fault = parse_fault(cfg.fault)
+    lead = env.batch(r, fault=fault, friction=fric)
     lead.reset(env.initial_qpos(np.asarray(noise)))
-    calm = env.batch(1)
+    calm = env.batch(1, fault=fault)
     init_obs = calm.obs()[0]
     rep_of = np.repeat(np.arange(r), actions.size)
     act_of = np.tile(actions, r)
-    branch = env.batch(rep_of.size, friction=fric[rep_of])
+    branch = env.batch(rep_of.size, fault=fault, friction=fric[rep_of])
     for t in range(cfg.prefixes):
         if t > 0:
             lead.step(np.full(r, SCRIPTED[t - 1]))
