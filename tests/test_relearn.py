@@ -85,3 +85,22 @@ def test_a_bad_fault_on_the_command_line_is_one_line(monkeypatch, tmp_path):
         err = r.stderr.strip().splitlines()
         assert len(err) == 1 and "argument --fault: unknown joint 'x'" in err[0]
     assert not run.exists()
+
+
+def test_the_demo_learns_again_for_the_first_case_failed_for_want_of_knowledge():
+    from mjx_standup.monitor.catalogue import relearn_case
+
+    def case(fault, verdict, scripted):
+        return dict(fault=fault, verdict=verdict, scripted=dict(outcome=scripted))
+
+    cases = [
+        case("none", "unaffected", "goal"),
+        case("action:top1", "catastrophic", "collided"),  # the script fails too
+        case("actuator:left_ankle_swing", "catastrophic", "running"),
+        case("actuator:left_elbow", "partly", "goal"),  # some goal: repair works
+        case("encoder:both_elbows", "catastrophic", "goal"),
+        case("encoder:both_shoulder_laterals", "catastrophic", "goal"),
+    ]
+    assert relearn_case(cases)["fault"] == "encoder:both_elbows"
+    assert relearn_case(cases[:4]) is None
+    assert relearn_case([dict(fault="x", verdict="catastrophic")]) is None

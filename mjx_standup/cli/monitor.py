@@ -243,19 +243,19 @@ def cmd_demo(args) -> int:
         raise UserError(f"--out {out} is not a directory")
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    print("== 1/4 the scripted stand-up (MuJoCo C)", file=sys.stderr)
+    print("== 1/5 the scripted stand-up (MuJoCo C)", file=sys.stderr)
     from mjx_standup.sim.scripted import SCRIPTED
 
     ts = time.perf_counter()
     steps, _, _ = scripted_steps("mujoco", list(SCRIPTED), "none", 0.0, 1.0, 0)
     print_steps(steps, "mujoco", "none", time.perf_counter() - ts)
     print(
-        f"\n== 2/4 pipe state space and Q-learning ({args.preset} presets)",
+        f"\n== 2/5 pipe state space and Q-learning ({args.preset} presets)",
         file=sys.stderr,
     )
     run = os.path.join(out, "learn")
     _learned(run, preset)
-    print("\n== 3/4 check and repair of the learned policy", file=sys.stderr)
+    print("\n== 3/5 check and repair of the learned policy", file=sys.stderr)
     lm, res, path = pipeline.repair(run, mode="total")
     unsafe = "fallen|collided|far"
     print(
@@ -270,7 +270,7 @@ def cmd_demo(args) -> int:
 
     best = optimal_bound(lm.model, unsafe=unsafe.split("|"))
     print(optimal_line(best.failure, res.after, best.bound))
-    print("\n== 4/4 runtime monitoring under faults", file=sys.stderr)
+    print("\n== 4/5 runtime monitoring under faults", file=sys.stderr)
     cfg = preset.monitor
     todo = preset.scenarios()
     mon = os.path.join(out, "monitor")
@@ -279,11 +279,58 @@ def cmd_demo(args) -> int:
     with open(os.path.join(mon, "summary.md")) as f:
         print(f.read())
     print(
+        "\n== 5/5 learning again on a faulty robot (beyond the paper: its "
+        "future-work outer loop)",
+        file=sys.stderr,
+    )
+    again = _relearn(out, preset, mon)
+    print(
         f"demo done in {time.perf_counter() - t0:.0f} s. Results in {mon}: "
         "summary.md, and per scenario iterations.csv, outcomes.png, "
-        "probabilities.png"
+        f"probabilities.png{f'; {again}' if again else ''}"
     )
     return 0
+
+
+def _relearn(out: str, preset, mon: str) -> str | None:
+    """The demo's last step: the first case that failed for want of knowledge
+    (catalogue.relearn_case) gets a pipe and learning of its own on the faulty
+    robot (OUT/relearn), then the same monitoring there; prints both outcomes.
+    Returns the monitoring directory, or None where no case needs it."""
+    import json
+
+    from mjx_standup.monitor import catalogue
+
+    with open(os.path.join(mon, "summary.json")) as f:
+        case = catalogue.relearn_case(json.load(f))
+    if case is None:
+        print("no case failed for want of knowledge: nothing to learn again")
+        return None
+    spec = case["spec"]
+    name = case["fault"] if case["fault"] == spec else f"{case['fault']} ({spec})"
+    print(
+        f"{name} ended {case['verdict']} although the scripted stand-up stands "
+        "under it: its own pipe and learning on the faulty robot"
+    )
+    faulty = dataclasses.replace(
+        preset,
+        pipe=dataclasses.replace(preset.pipe, fault=spec),
+        learn=dataclasses.replace(preset.learn, fault=spec),
+    )
+    run = os.path.join(out, "relearn")
+    _learned(run, faulty)
+    again = os.path.join(run, "monitor")
+    resume = os.path.exists(os.path.join(again, "checkpoint.npz"))
+    _monitor(run, again, faulty.scenarios(faults=[spec]), preset.monitor, resume)
+    with open(os.path.join(again, "summary.json")) as f:
+        (row,) = json.load(f)
+    print(
+        f"{spec}: on the healthy robot's run {case['first']} first, {case['last']} "
+        f"last ({case['verdict']}); on the faulty robot's own run {row['first']} "
+        f"first, {row['last']} last ({row['verdict']}), P(F fallen|collided|far) "
+        f"{row['total_first']:.3g} -> {row['total_af_last']:.3g}"
+    )
+    return again
 
 
 def cmd_plot(args) -> int:

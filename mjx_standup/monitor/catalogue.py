@@ -162,6 +162,19 @@ def verdict(first_goal: float, last_goal: float, good: float = 0.75) -> str:
     return "partly"
 
 
+def relearn_case(cases: list[dict]) -> dict | None:
+    """The first case of a monitoring summary (report's summary.json rows) that
+    failed for want of knowledge: catastrophic, while the scripted stand-up under
+    its fault reaches the goal, so the faulty robot can stand and what it lacks
+    is a table of its own states (learning again on it: the paper's future-work
+    outer loop). None where no case is such."""
+    for case in cases:
+        scripted = case.get("scripted") or {}
+        if case.get("verdict") == "catastrophic" and scripted.get("outcome") == "goal":
+            return case
+    return None
+
+
 # What `scripted_outcomes` reports per fault: the task's end codes by name.
 _SCRIPTED_ENDS = ("running", "goal", "fallen", "collided", "unstable")
 
