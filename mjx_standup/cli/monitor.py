@@ -274,8 +274,7 @@ def cmd_demo(args) -> int:
     cfg = preset.monitor
     todo = preset.scenarios()
     mon = os.path.join(out, "monitor")
-    resume = os.path.exists(os.path.join(mon, "checkpoint.npz"))
-    _monitor(run, mon, todo, cfg, resume)
+    _monitor_on(run, mon, todo, cfg)
     with open(os.path.join(mon, "summary.md")) as f:
         print(f.read())
     print(
@@ -290,6 +289,13 @@ def cmd_demo(args) -> int:
         f"probabilities.png{f'; {again}' if again else ''}"
     )
     return 0
+
+
+def _monitor_on(run: str, mon: str, scenarios, cfg) -> None:
+    """The demo's monitoring of `run` into `mon`, going on from a checkpoint an
+    interrupted demo left there."""
+    resume = os.path.exists(os.path.join(mon, "checkpoint.npz"))
+    _monitor(run, mon, scenarios, cfg, resume)
 
 
 def _relearn(out: str, preset, mon: str) -> str | None:
@@ -320,8 +326,7 @@ def _relearn(out: str, preset, mon: str) -> str | None:
     run = os.path.join(out, "relearn")
     _learned(run, faulty)
     again = os.path.join(run, "monitor")
-    resume = os.path.exists(os.path.join(again, "checkpoint.npz"))
-    _monitor(run, again, faulty.scenarios(faults=[spec]), preset.monitor, resume)
+    _monitor_on(run, again, faulty.scenarios(faults=[spec]), preset.monitor)
     with open(os.path.join(again, "summary.json")) as f:
         (row,) = json.load(f)
     print(
